@@ -1,0 +1,5 @@
+# Stage rules: filled in by the stage's issue.
+
+
+def fit_targets():
+    return []

@@ -1,0 +1,31 @@
+rule synth:
+    """Generate the synthetic raw scans of the demo (sheet, meshes, landmarks, truth)."""
+    input:
+        lib("synthetic", "render", "io", "contract"),
+    output:
+        sheet=f"{config['synth'].get('out', 'results/synth')}/scans.tsv",
+    params:
+        cfg=stage_config("synth"),
+    log:
+        "logs/synth.log",
+    benchmark:
+        "benchmarks/synth.tsv"
+    script:
+        "../scripts/synth.py"
+
+
+rule contact_sheet:
+    """Front renders of generated scans in a grid (results/qa/contact_sheet.png)."""
+    input:
+        sheet=config["scans"],
+        meshes=[SHEET.loc[s, "mesh"] for s in ALL_SCANS],
+    output:
+        png="results/qa/contact_sheet.png",
+    log:
+        "logs/qa/contact_sheet.log",
+    script:
+        "../scripts/contact_sheet.py"
+
+
+def synth_targets():
+    return ["results/qa/contact_sheet.png"] if ALL_SCANS else []
