@@ -1,7 +1,7 @@
-# Conda users: `conda env create -f environment.yml && conda activate i3dmm`.
-# Binary-heavy packages come from conda-forge; the package itself (and the rest of its
-# dependencies) is installed with pip from this checkout. CUDA users: install the pytorch
-# build for their CUDA from pytorch's channel first, then `pip install -e . --no-deps`.
+# Conda users: `conda env create -f environment.yml && conda activate i3dmm && pip install -e .`
+# Snakemake's --use-conda uses this file for every rule and runs environment.post-deploy.sh
+# (from the repository root) to install the package. CUDA users: install the pytorch build
+# for their CUDA first and drop the torch pin below.
 name: i3dmm
 channels:
   - conda-forge
@@ -23,4 +23,3 @@ dependencies:
       - open3d>=0.18
       - pymeshlab>=2023.12
       - snakemake>=9,<10
-      - -e .[dev]

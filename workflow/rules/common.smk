@@ -6,7 +6,6 @@ from snakemake.utils import validate
 
 from i3dmm.io import SHEET_COLUMNS, read_sheet
 
-
 validate(config, schema="../schemas/config.schema.yaml")
 
 
@@ -48,3 +47,47 @@ def lib(*modules):
 def stage_config(name):
     """One stage's section of the config (rules get only what they use)."""
     return config.get(name, {}) or {}
+
+
+# All rules set their conda directive to CONDA_ENV (the project's environment.yml; its post-deploy
+# script installs the package). Local runs use the current environment.
+CONDA_ENV = "../../environment.yml"
+
+
+# ---- Target and input functions of each stage (snakemake --lint wants functions here,
+# ---- not in the stage files). Each stage edits only its own block.
+
+
+# -- synth --
+def synth_targets():
+    return ["results/qa/contact_sheet.png"] if ALL_SCANS else []
+
+
+# -- preprocess --
+def preprocess_targets():
+    return []
+
+
+# -- sample --
+def sample_targets():
+    return []
+
+
+# -- train --
+def train_targets():
+    return []
+
+
+# -- fit --
+def fit_targets():
+    return []
+
+
+# -- evaluate --
+def evaluate_targets():
+    return []
+
+
+# -- apps --
+def apps_targets():
+    return []

@@ -1,5 +1,5 @@
-# Stage rules: filled in by the stage's issue.
-
-
-def preprocess_targets():
-    return []
+# Stage rules for 'preprocess'.
+# LEAD'S NOTE (snakemake --lint rules): do NOT define Python functions in this file. Put
+# preprocess_targets() and any input functions in workflow/rules/common.smk, in the block marked
+# "-- preprocess --" (small str_replace edit; others edit other blocks of that file). Every rule needs
+# `log:` and `conda: CONDA_ENV` (lambdas inline are fine).

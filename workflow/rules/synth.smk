@@ -4,12 +4,14 @@ rule synth:
         lib("synthetic", "render", "io", "contract"),
     output:
         sheet=f"{config['synth'].get('out', 'results/synth')}/scans.tsv",
-    params:
-        cfg=stage_config("synth"),
     log:
         "logs/synth.log",
     benchmark:
         "benchmarks/synth.tsv"
+    conda:
+        CONDA_ENV
+    params:
+        cfg=stage_config("synth"),
     script:
         "../scripts/synth.py"
 
@@ -23,9 +25,7 @@ rule contact_sheet:
         png="results/qa/contact_sheet.png",
     log:
         "logs/qa/contact_sheet.log",
+    conda:
+        CONDA_ENV
     script:
         "../scripts/contact_sheet.py"
-
-
-def synth_targets():
-    return ["results/qa/contact_sheet.png"] if ALL_SCANS else []
