@@ -10,13 +10,73 @@ synth:
   seed: 0
 
 # Landmark lifting and detection (issue 3).
-landmarks: {}
+landmarks:
+  # Plausible distance (mm) between the outer eye corners; outside it the scan's 'units' are
+  # wrong or it is not a head.
+  eye_span_mm: [40.0, 160.0]
+  # Plausible bounding-box diagonal (mm) of a raw scan (head, neck and shoulders).
+  mesh_size_mm: [120.0, 2500.0]
+  # Face landmarks whose 2nd singular value is below this fraction of the 1st are collinear.
+  collinear_tol: 0.05
+  # Upsampling steps of dlib's face detector (only for scans without face_2d/face_3d).
+  detector_upsample: 1
 
 # Cropping, rigid alignment, hole closing, normalisation (issue 3).
-preprocess: {}
+preprocess:
+  crop:
+    # Keep connected pieces with >= this fraction of the largest one's faces (1.0: largest).
+    min_piece_fraction: 1.0
+    # Fewer vertices than this after cropping is an error.
+    min_vertices: 500
+  align:
+    # Model origin = centroid of the mean face's 8 landmarks + this offset (mm; x left, y up,
+    # z forward), near the centre of the head.
+    origin_offset_mm: [0.0, 10.0, -85.0]
+    # Rotation about x (degrees) from the eye/mouth frame to the head's longitudinal axis.
+    pitch_deg: 0.0
+    # Millimetres per model unit; null = computed from the training heads (rounded up).
+    mm_per_unit: null
+    # Free space kept inside [-1, 1]^3 when mm_per_unit is computed, and its rounding step.
+    cube_margin: 0.05
+    scale_step_mm: 10.0
+    # A scan keeps its previous transform (and close does not re-run) unless its landmarks
+    # moved more than tol_mm or its rotation more than tol_deg.
+    tol_mm: 0.05
+    tol_deg: 0.01
+  close:
+    # The flat neck patch lies this far (mm) below the lowest vertex.
+    patch_drop_mm: 0.5
+    # Vertices closer than this (mm) are merged (texture seams) before closing.
+    merge_tol_mm: 1.0e-4
+  qa:
+    # Pixel size of each QA view (front, side) and columns of the QA grid.
+    size: 160
+    cols: 6
 
 # SDF + colour samples (issue 4).
-sampling: {}
+sampling:
+  # Samples per scan (paper 500000; demo smaller). Groups: uniform surface, landmark region, cube.
+  num_samples: 200000
+  # Landmark-region : uniform surface samples (paper 1 : 3 -> 3.0; 0 = "uniform sampling" ablation).
+  landmark_ratio: 3.0
+  # Sphere radius (model units) around the eye centres, nose tip and mouth centre.
+  landmark_radius: 0.15
+  # Also spheres at the ear centres (official code does; the paper names eyes, nose, mouth).
+  ear_spheres: false
+  # Gaussian noise std x bounding-box diagonal (paper 0.005) ...
+  noise_std: 0.005
+  # ... and a second, wider level for wide_fraction of the surface samples (official code).
+  noise_std_wide: 0.02
+  wide_fraction: 0.5
+  # Share of samples uniform in the cube [-cube_half_size, cube_half_size]^3 (official: 0.06).
+  cube_fraction: 0.06
+  cube_half_size: 1.0
+  # Rays per point for the inside/outside vote (odd).
+  sign_rays: 3
+  # Refuse heads that are not watertight (the sign is undefined there).
+  require_watertight: true
+  # Base seed; each scan's generator is seeded from (seed, blake2b(scan id)).
+  seed: 0
 
 # Networks and latents (issue 5).
 model: {}
@@ -24,14 +84,62 @@ model: {}
 # Training (issue 5).
 train: {}
 
-# Fitting test scans (issue 6).
-fit: {}
+# Fitting test scans (issue 6): Adam on z_geo, z_col with the network frozen (i3dmm.fit).
+fit:
+  # Iterations per restart and samples drawn per iteration (official code: 800 x 16384).
+  iterations: 120
+  samples_per_step: 2048
+  # Learning rate, multiplied once by lr_decay at lr_decay_at of the iterations (official:
+  # 5e-3, x0.1 at one half).
+  lr: 5.0e-3
+  lr_decay: 0.1
+  lr_decay_at: 0.5
+  # Fits from perturbed starts (the first at the mean training codes); the best is kept.
+  restarts: 1
+  restart_std: 0.01
+  # Fixed subset of samples on which restarts are compared.
+  eval_samples: 8192
+  # bf16 autocast for the network passes, as in training.
+  autocast: true
+  seed: 0
 
-# Mesh extraction (issue 6).
-extract: {}
+# Mesh extraction (issue 6): coarse-to-fine marching cubes (i3dmm.extract).
+extract:
+  # Grid cells per axis over [-bound, bound]^3 (paper: 256) and of the first, dense level.
+  resolution: 128
+  coarse_resolution: 16
+  bound: 1.0
+  # Refine cells whose corners come within band cell diagonals of the zero level (>= 1).
+  band: 1.5
+  # Points per network call, and bf16 autocast.
+  batch_points: 65536
+  autocast: true
 
-# Metrics and tables (issue 6).
-evaluate: {}
+# Metrics and tables (issue 6): Chamfer, F-score, colour; baselines (i3dmm.metrics, baselines).
+evaluate:
+  # Points sampled on each surface (paper: 150000) and their seed.
+  points: 30000
+  seed: 0
+  # F-score thresholds: normalised model units (paper: 0.01), then two in millimetres.
+  fscore_threshold: 0.01
+  fscore_mm: [1.0, 2.5]
+  # Face region: within face_radius x (eye-chin distance) of the face landmarks' centroid and at
+  # most face_depth x (eye-chin distance) behind it; the mouth interior (within mouth_radius x
+  # mouth width of the mouth centre and more than mouth_depth x width behind it) is left out.
+  face_radius: 0.9
+  face_depth: 0.35
+  mouth_radius: 0.6
+  mouth_depth: 0.1
+  # Points per surface used to pick the nearest training scan (baseline b).
+  nearest_points: 5000
+  # PCA baseline (c): components, ICP iterations, landmark weight w_l (supplementary: 0.1),
+  # Tikhonov weight on the coefficients, and the generator's truth folder with the template
+  # correspondences ("" = no PCA baseline, e.g. for real scans).
+  pca_components: 10
+  pca_iterations: 30
+  pca_landmark_weight: 0.1
+  pca_regularisation: 1.0e-3
+  truth: results/synth/truth
 
 # Applications (issue 7).
 apps: {}

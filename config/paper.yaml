@@ -10,28 +10,165 @@ synth:
   seed: 0
 
 # Landmark lifting and detection (issue 3).
-landmarks: {}
+landmarks:
+  # Plausible distance (mm) between the outer eye corners; outside it the scan's 'units' are
+  # wrong or it is not a head.
+  eye_span_mm: [40.0, 160.0]
+  # Plausible bounding-box diagonal (mm) of a raw scan (head, neck and shoulders).
+  mesh_size_mm: [120.0, 2500.0]
+  # Face landmarks whose 2nd singular value is below this fraction of the 1st are collinear.
+  collinear_tol: 0.05
+  # Upsampling steps of dlib's face detector (only for scans without face_2d/face_3d).
+  detector_upsample: 1
 
 # Cropping, rigid alignment, hole closing, normalisation (issue 3).
-preprocess: {}
+preprocess:
+  crop:
+    # Keep connected pieces with >= this fraction of the largest one's faces (1.0: largest).
+    min_piece_fraction: 1.0
+    # Fewer vertices than this after cropping is an error.
+    min_vertices: 500
+  align:
+    # Model origin = centroid of the mean face's 8 landmarks + this offset (mm; x left, y up,
+    # z forward), near the centre of the head.
+    origin_offset_mm: [0.0, 10.0, -85.0]
+    # Rotation about x (degrees) from the eye/mouth frame to the head's longitudinal axis.
+    pitch_deg: 0.0
+    # Millimetres per model unit; null = computed from the training heads (rounded up).
+    mm_per_unit: null
+    # Free space kept inside [-1, 1]^3 when mm_per_unit is computed, and its rounding step.
+    cube_margin: 0.05
+    scale_step_mm: 10.0
+    # A scan keeps its previous transform (and close does not re-run) unless its landmarks
+    # moved more than tol_mm or its rotation more than tol_deg.
+    tol_mm: 0.05
+    tol_deg: 0.01
+  close:
+    # The flat neck patch lies this far (mm) below the lowest vertex.
+    patch_drop_mm: 0.5
+    # Vertices closer than this (mm) are merged (texture seams) before closing.
+    merge_tol_mm: 1.0e-4
+  qa:
+    # Pixel size of each QA view (front, side) and columns of the QA grid.
+    size: 256
+    cols: 6
 
 # SDF + colour samples (issue 4).
-sampling: {}
+sampling:
+  # 500k samples per scan; uniform : landmark = 1 : 3; sigma = 0.005 x bounding-box diagonal
+  # (paper, section "Mesh Sampling"). Wide level, cube share, radius: official code (see
+  # i3dmm/sampling.py for the reasoning).
+  num_samples: 500000
+  landmark_ratio: 3.0
+  landmark_radius: 0.15
+  ear_spheres: false
+  noise_std: 0.005
+  noise_std_wide: 0.02
+  wide_fraction: 0.5
+  cube_fraction: 0.06
+  cube_half_size: 1.0
+  sign_rays: 3
+  require_watertight: true
+  seed: 0
 
-# Networks and latents (issue 5).
-model: {}
+# Networks and latents (issue 5): paper "Network Architecture"; the rest from the official code.
+model:
+  n_frequencies: 6
+  ref_hidden: [512, 512, 512]
+  deform_hidden: [1024, 1024, 1024, 1024, 1024, 1024, 1024, 1024]
+  deform_latent_in: [4]
+  color_hidden: [1024, 1024, 1024, 1024, 1024, 1024, 1024, 1024, 1024]
+  color_latent_in: [4]
+  geo_id_dim: 128
+  geo_ex_dim: 128
+  geo_h_dim: 128
+  col_id_dim: 128
+  col_h_dim: 128
+  weight_norm: true
+  ref_tanh: true
+  latent_init_std: 0.051  # 1 / sqrt(384)
 
-# Training (issue 5).
-train: {}
+# Training (issue 5): paper "Training Details"; per-group rates and the rest from the official code.
+train:
+  seed: 0
+  epochs: 1000
+  scans_per_batch: 64
+  samples_per_scan: 16384
+  lr_net: 0.0005
+  lr_latent: 0.001
+  lr_ref: 0.0001
+  lr_interval: 250
+  lr_factor: 0.5
+  pretrain_steps: 2000
+  pretrain_samples: 16384
+  pretrain_lr: 0.0005
+  pretrain_scan: ""
+  pretrain_expression: mouth_open
+  checkpoint_every: 50
+  latent_ramp_epochs: 100
+  latent_per_sample: true
+  code_bound: 1.0
+  precision: auto
+  threads: 0
+  processes: 1
+  loss: {sdf: 1.0, color: 0.25, landmark: 1.0, deform: 0.0001, latent: 0.0001, clamp: 0.1}
 
-# Fitting test scans (issue 6).
-fit: {}
+# Fitting test scans (issue 6): Adam on z_geo, z_col with the network frozen (i3dmm.fit).
+fit:
+  # Iterations per restart and samples drawn per iteration (official code: 800 x 16384).
+  iterations: 800
+  samples_per_step: 16384
+  # Learning rate, multiplied once by lr_decay at lr_decay_at of the iterations (official:
+  # 5e-3, x0.1 at one half).
+  lr: 5.0e-3
+  lr_decay: 0.1
+  lr_decay_at: 0.5
+  # Fits from perturbed starts (the first at the mean training codes); the best is kept.
+  restarts: 1
+  restart_std: 0.01
+  # Fixed subset of samples on which restarts are compared.
+  eval_samples: 8192
+  # bf16 autocast for the network passes, as in training.
+  autocast: true
+  seed: 0
 
-# Mesh extraction (issue 6).
-extract: {}
+# Mesh extraction (issue 6): coarse-to-fine marching cubes (i3dmm.extract).
+extract:
+  # Grid cells per axis over [-bound, bound]^3 (paper: 256) and of the first, dense level.
+  resolution: 256
+  coarse_resolution: 32
+  bound: 1.0
+  # Refine cells whose corners come within band cell diagonals of the zero level (>= 1).
+  band: 1.5
+  # Points per network call, and bf16 autocast.
+  batch_points: 65536
+  autocast: true
 
-# Metrics and tables (issue 6).
-evaluate: {}
+# Metrics and tables (issue 6): Chamfer, F-score, colour; baselines (i3dmm.metrics, baselines).
+evaluate:
+  # Points sampled on each surface (paper: 150000) and their seed.
+  points: 150000
+  seed: 0
+  # F-score thresholds: normalised model units (paper: 0.01), then two in millimetres.
+  fscore_threshold: 0.01
+  fscore_mm: [1.0, 2.5]
+  # Face region: within face_radius x (eye-chin distance) of the face landmarks' centroid and at
+  # most face_depth x (eye-chin distance) behind it; the mouth interior (within mouth_radius x
+  # mouth width of the mouth centre and more than mouth_depth x width behind it) is left out.
+  face_radius: 0.9
+  face_depth: 0.35
+  mouth_radius: 0.6
+  mouth_depth: 0.1
+  # Points per surface used to pick the nearest training scan (baseline b).
+  nearest_points: 30000
+  # PCA baseline (c): components, ICP iterations, landmark weight w_l (supplementary: 0.1),
+  # Tikhonov weight on the coefficients, and the generator's truth folder with the template
+  # correspondences ("" = no PCA baseline, e.g. for real scans).
+  pca_components: 10
+  pca_iterations: 30
+  pca_landmark_weight: 0.1
+  pca_regularisation: 1.0e-3
+  truth: results/synth/truth
 
 # Applications (issue 7).
 apps: {}

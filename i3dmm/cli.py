@@ -20,6 +20,26 @@ def _synth(args: argparse.Namespace) -> None:
     print(f"wrote {len(sheet)} scans to {Path(args.out) / 'scans.tsv'}")
 
 
+def _train(args: argparse.Namespace) -> None:
+    from i3dmm.io import read_sheet
+    from i3dmm.log import setup_logging
+    from i3dmm.model import ModelConfig
+    from i3dmm.train import TrainConfig, run_training
+
+    cfg = load_yaml(args.config) if args.config else {}
+    model_cfg = from_mapping(ModelConfig, cfg.get("model"))
+    train_cfg = from_mapping(TrainConfig, cfg.get("train"))
+    if args.threads is not None:
+        train_cfg = from_mapping(TrainConfig, dict(cfg.get("train") or {}, threads=args.threads))
+    setup_logging(args.log, "i3dmm.train")
+    sheet = read_sheet(args.sheet)
+    train = sheet[sheet["split"] == "train"]["scan"]
+    samples = {s: Path(args.samples) / f"{s}.npz" for s in train}
+    out = Path(args.out)
+    resume = Path(args.resume) if args.resume else out / "resume" / "last.pt"
+    run_training(model_cfg, train_cfg, sheet, samples, out, resume, device=args.device)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="i3dmm", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -29,6 +49,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="config YAML with a 'synth' section")
     p.add_argument("--seed", type=int, help="override synth.seed")
     p.set_defaults(func=_synth)
+
+    p = sub.add_parser(
+        "train",
+        help="train the model on the split == train scans (also under torchrun for DDP)",
+    )
+    p.add_argument("--sheet", required=True, help="scan sheet (scans.tsv)")
+    p.add_argument("--samples", required=True, help="folder with {scan}.npz sample files")
+    p.add_argument("--out", required=True, help="output folder (model.pt, losses.csv, ...)")
+    p.add_argument("--config", help="YAML/JSON with 'model' and 'train' sections")
+    p.add_argument("--resume", help="resume checkpoint path (default OUT/resume/last.pt)")
+    p.add_argument("--threads", type=int, help="override train.threads")
+    p.add_argument("--device", help="cpu or cuda (default: cuda if available)")
+    p.add_argument("--log", help="log file")
+    p.set_defaults(func=_train)
 
     return parser
 

@@ -83,6 +83,12 @@ def write_table(path: str | os.PathLike, df: pd.DataFrame) -> None:
         df.to_csv(tmp, sep=sep, index=False)
 
 
+def read_table(path: str | os.PathLike) -> pd.DataFrame:
+    """Read a table written by :func:`write_table` (TSV for ``.tsv``, else CSV)."""
+    sep = "\t" if str(path).endswith(".tsv") else ","
+    return pd.read_csv(path, sep=sep)
+
+
 def read_sheet(path: str | os.PathLike) -> pd.DataFrame:
     """Read a scan sheet (TSV); resolve ``mesh`` and ``landmarks`` relative to the sheet.
 

@@ -40,7 +40,11 @@ def raw_inputs(wildcards):
 
 def lib(*modules):
     """Library source files a rule depends on, so editing them re-runs the rule."""
-    root = Path(workflow.basedir).parent / "i3dmm"
+    import i3dmm
+
+    # workflow.basedir is the directory of the top-level Snakefile (the repository root when
+    # run as `snakemake` there), so locate the package itself instead.
+    root = Path(i3dmm.__file__).parent
     return [str(root / f"{m}.py") for m in modules]
 
 
@@ -75,17 +79,71 @@ def sample_targets():
 
 # -- train --
 def train_targets():
-    return []
+    return ["results/model/model.pt"] if TRAIN_SCANS else []
+
+
+def train_scan_table():
+    """The training scans' names (a param, so adding a test scan does not retrain)."""
+    cols = ["scan", "subject", "expression", "hairstyle"]
+    return SHEET.loc[SHEET["split"] == "train", cols].to_dict("records")
 
 
 # -- fit --
+def test_scan_regex():
+    """Wildcard pattern matching exactly the test scans."""
+    import re
+
+    return "|".join(re.escape(s) for s in TEST_SCANS) or "(?!)"
+
+
 def fit_targets():
-    return []
+    return [f"results/fits/{s}/mesh.ply" for s in TEST_SCANS]
 
 
 # -- evaluate --
+def eval_methods():
+    """Methods in the reconstruction table: the fit and the baselines (PCA needs the truth)."""
+    methods = ["i3dmm", "mean", "nearest"]
+    if (
+        stage_config("evaluate").get("truth", "results/synth/truth")
+        and len(TRAIN_SCANS) >= 2
+    ):
+        methods.append("pca")
+    return methods
+
+
+def pca_truth(name):
+    """A file of the generator's truth folder (template correspondences of the PCA baseline)."""
+    return f"{stage_config('evaluate').get('truth', 'results/synth/truth')}/{name}"
+
+
+def prediction_path(scan, method):
+    """The mesh (model frame, vertex colours) that `method` predicts for test scan `scan`."""
+    return {
+        "i3dmm": f"results/fits/{scan}/mesh.ply",
+        "mean": "results/baselines/mean/mesh.ply",
+        "nearest": f"results/baselines/nearest/{scan}/mesh.ply",
+        "pca": f"results/baselines/pca/{scan}/mesh.ply",
+    }[method]
+
+
+def prediction_mesh(wildcards):
+    return prediction_path(wildcards.scan, wildcards.method)
+
+
+def all_predictions(wildcards):
+    """Every method's mesh for one test scan, in eval_methods() order."""
+    return [prediction_path(wildcards.scan, m) for m in eval_methods()]
+
+
 def evaluate_targets():
-    return []
+    if not TEST_SCANS or not TRAIN_SCANS:
+        return []
+    return [
+        "results/tables/reconstruction.csv",
+        "results/tables/reconstruction.md",
+        *[f"results/renders/{s}.png" for s in TEST_SCANS],
+    ]
 
 
 # -- apps --

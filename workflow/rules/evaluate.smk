@@ -1,5 +1,165 @@
-# Stage rules for 'evaluate'.
-# LEAD'S NOTE (snakemake --lint rules): do NOT define Python functions in this file. Put
-# evaluate_targets() and any input functions in workflow/rules/common.smk, in the block marked
-# "-- evaluate --" (small str_replace edit; others edit other blocks of that file). Every rule needs
-# `log:` and `conda: CONDA_ENV` (lambdas inline are fine).
+# Evaluation (issue 6): baselines (b) nearest training scan and (c) PCA + ICP, metrics of
+# every method on every test scan (full head and face), the tables and the renders.
+# Target and input functions live in common.smk ("-- evaluate --").
+from i3dmm.config import from_mapping
+from i3dmm.metrics import EvaluateConfig
+
+EVALUATE_CFG = from_mapping(
+    EvaluateConfig, stage_config("evaluate"), prefix="evaluate."
+)
+
+
+rule baseline_nearest:
+    """Baseline (b): the closest training scan after landmark similarity alignment."""
+    input:
+        head="results/preprocessed/{scan}/head.ply",
+        landmarks="results/preprocessed/{scan}/landmarks.json",
+        train_heads=expand("results/preprocessed/{s}/head.ply", s=TRAIN_SCANS),
+        train_landmarks=expand("results/preprocessed/{s}/landmarks.json", s=TRAIN_SCANS),
+        code=lib("baselines", "metrics", "io"),
+    output:
+        mesh="results/baselines/nearest/{scan}/mesh.ply",
+        info="results/baselines/nearest/{scan}/info.json",
+    log:
+        "logs/baselines/nearest/{scan}.log",
+    benchmark:
+        "benchmarks/baselines/nearest/{scan}.tsv"
+    wildcard_constraints:
+        scan=test_scan_regex(),
+    conda:
+        CONDA_ENV
+    params:
+        train=TRAIN_SCANS,
+        cfg=stage_config("evaluate"),
+    script:
+        "../scripts/baseline_nearest.py"
+
+
+rule pca_model:
+    """Baseline (c), the model: PCA of the training scans in template correspondence."""
+    input:
+        raw=[SHEET.loc[s, "mesh"] for s in TRAIN_SCANS],
+        truth=[pca_truth(f"{s}.npz") for s in TRAIN_SCANS],
+        transforms=expand("results/preprocessed/{s}/transform.json", s=TRAIN_SCANS),
+        template=pca_truth("template.ply"),
+        template_json=pca_truth("template.json"),
+        code=lib("baselines", "metrics", "io"),
+    output:
+        model="results/baselines/pca/model.npz",
+    log:
+        "logs/baselines/pca_model.log",
+    benchmark:
+        "benchmarks/baselines/pca_model.tsv"
+    conda:
+        CONDA_ENV
+    params:
+        train=TRAIN_SCANS,
+        cfg=stage_config("evaluate"),
+    script:
+        "../scripts/pca_model.py"
+
+
+rule baseline_pca:
+    """Baseline (c), the fit: landmark similarity, then ICP on coefficients and rotation."""
+    input:
+        model="results/baselines/pca/model.npz",
+        head="results/preprocessed/{scan}/head.ply",
+        landmarks="results/preprocessed/{scan}/landmarks.json",
+        code=lib("baselines", "metrics", "io"),
+    output:
+        mesh="results/baselines/pca/{scan}/mesh.ply",
+    log:
+        "logs/baselines/pca/{scan}.log",
+    benchmark:
+        "benchmarks/baselines/pca/{scan}.tsv"
+    wildcard_constraints:
+        scan=test_scan_regex(),
+    conda:
+        CONDA_ENV
+    params:
+        cfg=stage_config("evaluate"),
+    script:
+        "../scripts/baseline_pca.py"
+
+
+rule metrics:
+    """Chamfer, F-scores and colour error of one method on one test scan (full head, face)."""
+    input:
+        head="results/preprocessed/{scan}/head.ply",
+        landmarks="results/preprocessed/{scan}/landmarks.json",
+        transform="results/preprocessed/{scan}/transform.json",
+        pred=prediction_mesh,
+        code=lib("metrics", "baselines", "tables", "io"),
+    output:
+        "results/metrics/{scan}/{method}.csv",
+    log:
+        "logs/metrics/{scan}/{method}.log",
+    benchmark:
+        "benchmarks/metrics/{scan}/{method}.tsv"
+    wildcard_constraints:
+        scan=test_scan_regex(),
+        method="|".join(eval_methods()),
+    conda:
+        CONDA_ENV
+    params:
+        cfg=stage_config("evaluate"),
+    script:
+        "../scripts/metrics.py"
+
+
+rule tables:
+    """results/tables/reconstruction.{csv,md}: every method on every test scan."""
+    input:
+        metrics=expand(
+            "results/metrics/{scan}/{method}.csv",
+            scan=TEST_SCANS,
+            method=eval_methods(),
+        ),
+        code=lib("tables", "io"),
+    output:
+        csv=report(
+            "results/tables/reconstruction.csv",
+            caption="../report/reconstruction.rst",
+            category="Reconstruction",
+            labels={"table": "per scan (csv)"},
+        ),
+        md="results/tables/reconstruction.md",
+        html=report(
+            "results/tables/reconstruction.html",
+            caption="../report/reconstruction.rst",
+            category="Reconstruction",
+            labels={"table": "means (Table 1 layout)"},
+        ),
+    log:
+        "logs/tables/reconstruction.log",
+    conda:
+        CONDA_ENV
+    script:
+        "../scripts/tables.py"
+
+
+rule render_fit:
+    """Front and side renders of a test scan next to its fit and the baselines."""
+    input:
+        head="results/preprocessed/{scan}/head.ply",
+        preds=all_predictions,
+        code=lib("tables", "render", "io"),
+    output:
+        report(
+            "results/renders/{scan}.png",
+            caption="../report/render_fit.rst",
+            category="Reconstruction",
+            subcategory="Renders",
+            labels={"scan": "{scan}"},
+        ),
+    log:
+        "logs/renders/{scan}.log",
+    wildcard_constraints:
+        scan=test_scan_regex(),
+    conda:
+        CONDA_ENV
+    params:
+        methods=eval_methods(),
+        size=256,
+    script:
+        "../scripts/render_fit.py"

@@ -1,5 +1,86 @@
-# Stage rules for 'fit'.
-# LEAD'S NOTE (snakemake --lint rules): do NOT define Python functions in this file. Put
-# fit_targets() and any input functions in workflow/rules/common.smk, in the block marked
-# "-- fit --" (small str_replace edit; others edit other blocks of that file). Every rule needs
-# `log:` and `conda: CONDA_ENV` (lambdas inline are fine).
+# Fitting test scans (issue 6): latent optimisation with the network frozen, then mesh
+# extraction (coarse-to-fine marching cubes) in the model frame and in the scan's frame (mm).
+# Baseline (a), the mean shape, is the model at the mean training codes (one mesh).
+# Target and input functions live in common.smk ("-- fit --").
+from i3dmm.config import from_mapping
+from i3dmm.extract import ExtractConfig
+from i3dmm.fit import FitConfig
+
+# Fail early (at parse time) on unknown keys or wrong types in these sections.
+from_mapping(FitConfig, stage_config("fit"), prefix="fit.")
+from_mapping(ExtractConfig, stage_config("extract"), prefix="extract.")
+
+
+rule fit:
+    """Optimise z_geo, z_col of one test scan (Adam, fitting loss without landmarks)."""
+    input:
+        samples="results/samples/{scan}.npz",
+        model="results/model/model.pt",
+        code=lib("fit", "losses", "model", "train", "io"),
+    output:
+        latents="results/fits/{scan}/latents.pt",
+        losses="results/fits/{scan}/losses.csv",
+    log:
+        "logs/fit/{scan}.log",
+    benchmark:
+        "benchmarks/fit/{scan}.tsv"
+    wildcard_constraints:
+        scan=test_scan_regex(),
+    conda:
+        CONDA_ENV
+    threads: 2
+    resources:
+        gpu=1,
+    params:
+        cfg=stage_config("fit"),
+    script:
+        "../scripts/fit.py"
+
+
+rule extract_fit:
+    """Marching cubes of a fit with ColorNet vertex colours; model frame and scan frame (mm)."""
+    input:
+        latents="results/fits/{scan}/latents.pt",
+        model="results/model/model.pt",
+        transform="results/preprocessed/{scan}/transform.json",
+        code=lib("extract", "model", "train", "io"),
+    output:
+        mesh="results/fits/{scan}/mesh.ply",
+        scan_mesh="results/fits/{scan}/mesh_scan_mm.ply",
+    log:
+        "logs/extract/{scan}.log",
+    benchmark:
+        "benchmarks/extract/{scan}.tsv"
+    wildcard_constraints:
+        scan=test_scan_regex(),
+    conda:
+        CONDA_ENV
+    threads: 2
+    resources:
+        gpu=1,
+    params:
+        cfg=stage_config("extract"),
+    script:
+        "../scripts/extract.py"
+
+
+rule extract_mean:
+    """Baseline (a): the mesh of the mean training codes (no fitting), model frame."""
+    input:
+        model="results/model/model.pt",
+        code=lib("extract", "model", "train", "io"),
+    output:
+        mesh="results/baselines/mean/mesh.ply",
+    log:
+        "logs/extract/mean.log",
+    benchmark:
+        "benchmarks/extract/mean.tsv"
+    conda:
+        CONDA_ENV
+    threads: 2
+    resources:
+        gpu=1,
+    params:
+        cfg=stage_config("extract"),
+    script:
+        "../scripts/extract.py"

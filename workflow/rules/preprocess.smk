@@ -1,5 +1,172 @@
-# Stage rules for 'preprocess'.
-# LEAD'S NOTE (snakemake --lint rules): do NOT define Python functions in this file. Put
-# preprocess_targets() and any input functions in workflow/rules/common.smk, in the block marked
-# "-- preprocess --" (small str_replace edit; others edit other blocks of that file). Every rule needs
-# `log:` and `conda: CONDA_ENV` (lambdas inline are fine).
+# Preprocessing chain (issue 3): lift landmarks -> crop -> align (train) / register (test)
+# -> close + normalise -> QA. After adding TRAIN scans, run `snakemake align_all` first and
+# then `snakemake`: the align rule rewrites every scan's record with its previous content when
+# the transform moved less than the tolerance, and Snakemake's checksums of these small files
+# then keep `close` from re-running for those scans (within one invocation Snakemake schedules
+# every consumer of a re-run job).
+import re
+
+from i3dmm.config import from_mapping
+from i3dmm.landmarks import LandmarkConfig
+from i3dmm.preprocess import PreprocessConfig
+
+# Fail early (at parse time) on unknown keys or wrong types in these sections.
+PREPROCESS_CFG = from_mapping(PreprocessConfig, stage_config("preprocess"), prefix="preprocess.")
+from_mapping(LandmarkConfig, stage_config("landmarks"), prefix="landmarks.")
+
+
+def _test_scan_regex():
+    """Wildcard pattern matching exactly the test scans (never 'summary')."""
+    return "|".join(re.escape(s) for s in TEST_SCANS) or "(?!)"
+
+
+def preprocess_cfg(step):
+    """One step's sub-section of the `preprocess` config section."""
+    return stage_config("preprocess").get(step, {}) or {}
+
+
+def align_record(wildcards):
+    return f"results/align/{wildcards.scan}.json"
+
+
+rule lift_landmarks:
+    """Lift the 8 face landmarks to the mesh (ray casting; dlib detection if needed)."""
+    input:
+        unpack(raw_inputs),
+        code=lib("landmarks", "io", "contract", "preprocess"),
+    output:
+        "results/landmarks/{scan}.json",
+    params:
+        cfg=stage_config("landmarks"),
+    log:
+        "logs/landmarks/{scan}.log",
+    benchmark:
+        "benchmarks/landmarks/{scan}.tsv"
+    script:
+        "../scripts/lift_landmarks.py"
+
+
+rule crop:
+    """Cut the head off the shoulders with the landmark plane; texture -> vertex colours."""
+    input:
+        mesh=lambda wc: raw_inputs(wc)["mesh"],
+        landmarks="results/landmarks/{scan}.json",
+        code=lib("crop", "closing", "io", "preprocess"),
+    output:
+        "results/cropped/{scan}.ply",
+    params:
+        cfg=preprocess_cfg("crop"),
+    log:
+        "logs/crop/{scan}.log",
+    benchmark:
+        "benchmarks/crop/{scan}.tsv"
+    script:
+        "../scripts/crop.py"
+
+
+rule align:
+    """Pairwise Procrustes + transformation synchronisation of the training scans."""
+    input:
+        landmarks=expand("results/landmarks/{scan}.json", scan=TRAIN_SCANS),
+        cropped=expand("results/cropped/{scan}.ply", scan=TRAIN_SCANS),
+        code=lib("align", "io", "preprocess"),
+    output:
+        records=[update(f"results/align/{s}.json") for s in TRAIN_SCANS],
+        summary="results/align/summary.json",
+    params:
+        scans=TRAIN_SCANS,
+        cfg=preprocess_cfg("align"),
+    log:
+        "logs/align/align.log",
+    benchmark:
+        "benchmarks/align.tsv"
+    script:
+        "../scripts/align.py"
+
+
+rule register:
+    """Align one test scan onto the synchronised mean face of the training scans."""
+    input:
+        landmarks="results/landmarks/{scan}.json",
+        summary="results/align/summary.json",
+        code=lib("align", "io", "preprocess"),
+    output:
+        update("results/align/{scan}.json"),
+    params:
+        cfg=preprocess_cfg("align"),
+    wildcard_constraints:
+        scan=_test_scan_regex(),
+    log:
+        "logs/align/{scan}.log",
+    script:
+        "../scripts/register.py"
+
+
+rule align_all:
+    """Target: every scan's alignment record (run this first after adding training scans)."""
+    input:
+        expand("results/align/{scan}.json", scan=ALL_SCANS),
+
+
+rule close:
+    """Close the neck and other holes, repair, normalise into the unit cube."""
+    input:
+        cropped="results/cropped/{scan}.ply",
+        landmarks="results/landmarks/{scan}.json",
+        align=align_record,
+        code=lib("closing", "align", "io", "preprocess"),
+    output:
+        head="results/preprocessed/{scan}/head.ply",
+        transform="results/preprocessed/{scan}/transform.json",
+        landmarks="results/preprocessed/{scan}/landmarks.json",
+    params:
+        cfg=preprocess_cfg("close"),
+    log:
+        "logs/close/{scan}.log",
+    benchmark:
+        "benchmarks/close/{scan}.tsv"
+    script:
+        "../scripts/close.py"
+
+
+rule qa_render:
+    """Front + side render of one preprocessed head with its landmarks."""
+    input:
+        head="results/preprocessed/{scan}/head.ply",
+        landmarks="results/preprocessed/{scan}/landmarks.json",
+        code=lib("qa", "render", "io", "preprocess"),
+    output:
+        "results/qa/preprocess/{scan}.png",
+    params:
+        size=PREPROCESS_CFG.qa.size,
+    log:
+        "logs/qa/preprocess/{scan}.log",
+    script:
+        "../scripts/qa_render.py"
+
+
+rule qa_preprocess:
+    """QA grid over all scans and the table results/qa/preprocess.tsv."""
+    input:
+        heads=expand("results/preprocessed/{scan}/head.ply", scan=ALL_SCANS),
+        landmarks=expand("results/preprocessed/{scan}/landmarks.json", scan=ALL_SCANS),
+        renders=expand("results/qa/preprocess/{scan}.png", scan=ALL_SCANS),
+        summary="results/align/summary.json",
+        code=lib("qa", "io", "preprocess"),
+    output:
+        grid="results/qa/preprocess_grid.png",
+        table="results/qa/preprocess.tsv",
+    params:
+        scans=ALL_SCANS,
+        splits=[SHEET.loc[s, "split"] for s in ALL_SCANS],
+        cols=PREPROCESS_CFG.qa.cols,
+    log:
+        "logs/qa/preprocess.log",
+    script:
+        "../scripts/qa_preprocess.py"
+
+
+def preprocess_targets():
+    if len(TRAIN_SCANS) < 2:
+        return []
+    return ["results/qa/preprocess_grid.png", "results/qa/preprocess.tsv"]

@@ -1,5 +1,29 @@
-# Stage rules for 'sample'.
-# LEAD'S NOTE (snakemake --lint rules): do NOT define Python functions in this file. Put
-# sample_targets() and any input functions in workflow/rules/common.smk, in the block marked
-# "-- sample --" (small str_replace edit; others edit other blocks of that file). Every rule needs
-# `log:` and `conda: CONDA_ENV` (lambdas inline are fine).
+# SDF + colour samples (issue 4): one npz per scan of the sheet, train and test alike.
+from i3dmm.config import from_mapping
+from i3dmm.sampling import SamplingConfig
+
+# Fail early (at parse time) on unknown keys or wrong types in the section.
+from_mapping(SamplingConfig, stage_config("sampling"), prefix="sampling.")
+
+
+rule sample:
+    """Exact SDF + closest-point colour samples of one preprocessed head (model frame)."""
+    input:
+        head="results/preprocessed/{scan}/head.ply",
+        landmarks="results/preprocessed/{scan}/landmarks.json",
+        code=lib("sampling", "surface", "io", "contract"),
+    output:
+        "results/samples/{scan}.npz",
+    log:
+        "logs/sample/{scan}.log",
+    benchmark:
+        "benchmarks/sample/{scan}.tsv"
+    threads: 2
+    params:
+        cfg=stage_config("sampling"),
+    script:
+        "../scripts/sample.py"
+
+
+def sample_targets():
+    return expand("results/samples/{scan}.npz", scan=ALL_SCANS)

@@ -30,7 +30,55 @@ properties:
   sampling:
     type: object
     default: {}
-    description: SDF and colour sampling settings.
+    description: >
+      SDF and colour sampling settings (i3dmm.sampling.SamplingConfig, which also rejects
+      unknown keys). Sigmas are multiples of the head's bounding-box diagonal.
+    properties:
+      num_samples: {type: integer, minimum: 1, default: 200000, description: Samples per scan.}
+      landmark_ratio:
+        type: number
+        minimum: 0
+        default: 3.0
+        description: Landmark-region surface samples per uniform surface sample (0 = ablation).
+      landmark_radius:
+        type: number
+        exclusiveMinimum: 0
+        default: 0.15
+        description: Sphere radius around eye centres, nose tip, mouth centre (model units).
+      ear_spheres: {type: boolean, default: false, description: Also spheres at the ear centres.}
+      noise_std:
+        type: number
+        minimum: 0
+        default: 0.005
+        description: Gaussian noise std x bounding-box diagonal (paper 0.005).
+      noise_std_wide:
+        type: number
+        minimum: 0
+        default: 0.02
+        description: Second, wider noise std x bounding-box diagonal.
+      wide_fraction:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.5
+        description: Share of surface samples with the wide noise.
+      cube_fraction:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.06
+        description: Share of samples uniform in the cube.
+      cube_half_size:
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0
+        description: Half edge of the cube of uniform samples (model units).
+      sign_rays: {type: integer, minimum: 1, default: 3, description: Odd rays per inside vote.}
+      require_watertight:
+        type: boolean
+        default: true
+        description: Refuse heads that are not watertight.
+      seed: {type: integer, default: 0, description: Base seed (per scan mixed with the id).}
   model:
     type: object
     default: {}
@@ -42,15 +90,48 @@ properties:
   fit:
     type: object
     default: {}
-    description: Test-scan fitting settings.
+    description: Test-scan fitting settings (i3dmm.fit.FitConfig; checked in depth there).
+    properties:
+      iterations: {type: integer, minimum: 1, default: 120, description: Adam iterations per restart.}
+      samples_per_step: {type: integer, minimum: 1, default: 2048, description: Samples per iteration.}
+      lr: {type: number, exclusiveMinimum: 0, default: 0.005, description: Initial learning rate.}
+      lr_decay: {type: number, default: 0.1, description: Factor applied once at lr_decay_at.}
+      lr_decay_at: {type: number, minimum: 0, maximum: 1, default: 0.5, description: Fraction of the iterations.}
+      restarts: {type: integer, minimum: 1, default: 1, description: Fits from perturbed starts; best kept.}
+      restart_std: {type: number, minimum: 0, default: 0.01, description: Std of the start perturbation.}
+      eval_samples: {type: integer, minimum: 1, default: 8192, description: Samples comparing restarts.}
+      autocast: {type: boolean, default: true, description: bf16 autocast of the network passes.}
+      seed: {type: integer, default: 0, description: Seed of sample draws and perturbations.}
   extract:
     type: object
     default: {}
-    description: Mesh extraction settings.
+    description: Mesh extraction settings (i3dmm.extract.ExtractConfig).
+    properties:
+      resolution: {type: integer, minimum: 2, default: 128, description: Grid cells per axis (paper 256).}
+      coarse_resolution: {type: integer, minimum: 1, default: 16, description: Cells per axis of the first level.}
+      bound: {type: number, exclusiveMinimum: 0, default: 1.0, description: Half side of the cube.}
+      band: {type: number, minimum: 1, default: 1.5, description: Refinement band in cell diagonals.}
+      batch_points: {type: integer, minimum: 1, default: 65536, description: Points per network call.}
+      autocast: {type: boolean, default: true, description: bf16 autocast of the network passes.}
   evaluate:
     type: object
     default: {}
-    description: Metric settings.
+    description: Metric and baseline settings (i3dmm.metrics.EvaluateConfig).
+    properties:
+      points: {type: integer, minimum: 1, default: 30000, description: Points per surface (paper 150000).}
+      seed: {type: integer, default: 0, description: Seed of the surface sampling.}
+      fscore_threshold: {type: number, default: 0.01, description: F-score threshold in model units.}
+      fscore_mm: {type: array, items: {type: number}, minItems: 2, maxItems: 2, default: [1.0, 2.5], description: Two F-score thresholds in mm.}
+      face_radius: {type: number, default: 0.9, description: Face ball radius / eye-chin distance.}
+      face_depth: {type: number, default: 0.35, description: Face depth cut / eye-chin distance.}
+      mouth_radius: {type: number, default: 0.6, description: Mouth interior radius / mouth width.}
+      mouth_depth: {type: number, default: 0.1, description: Mouth interior depth / mouth width.}
+      nearest_points: {type: integer, default: 5000, description: Points picking the nearest training scan.}
+      pca_components: {type: integer, minimum: 1, default: 10, description: PCA baseline components.}
+      pca_iterations: {type: integer, minimum: 0, default: 30, description: ICP iterations of the PCA fit.}
+      pca_landmark_weight: {type: number, default: 0.1, description: Landmark weight w_l of the PCA fit.}
+      pca_regularisation: {type: number, default: 0.001, description: Tikhonov weight on the coefficients.}
+      truth: {type: string, default: results/synth/truth, description: Generator truth folder ("" = no PCA baseline).}
   apps:
     type: object
     default: {}

@@ -1,0 +1,152 @@
+"""Throughput of a full training step (all losses) against bare bf16 matmul ceilings.
+
+For the demo and the paper model sizes this measures, in one run:
+- points/s of :func:`i3dmm.train.train_step` (forward, backward, Adam) on random data;
+- the achieved FLOP/s, both nominal (6 x parameter count per point, the issue's yardstick) and
+  executed (the per-point matmuls actually run: the per-scan latent part of a layer is
+  computed once per scan, see i3dmm.model);
+- ceiling A: the same per-point layer shapes as bare bf16 matmuls (forward + both backward
+  products, same row count), ceiling B: one 4096 x 4096 x 4096 bf16 matmul.
+Every timing is the best of ``--repeat`` runs (the machine is shared).
+
+    .venv/bin/python bench/train_step.py [--threads 2] [--repeat 5] [--points 16384]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import torch
+
+from i3dmm.config import from_mapping, load_yaml
+from i3dmm.losses import LossWeights
+from i3dmm.model import I3DMM, LatentMLP, LatentTables, ModelConfig, parameter_counts
+from i3dmm.train import TrainConfig, TrainModule, make_optimizer, train_step
+
+
+def best_time(fn, repeat: int, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def point_layer_shapes(net: LatentMLP) -> list[tuple[int, int, bool]]:
+    """(in, out, input_needs_grad) of the per-point matmuls of one network."""
+    shapes = []
+    for i, layer in enumerate(net.hidden):
+        n_in = layer.v.shape[1] - (net.latent_dim if (i == 0 or i in net.latent_in) else 0)
+        shapes.append((n_in, layer.v.shape[0], i > 0))
+    shapes.append((net.out.v.shape[1], net.out.v.shape[0], True))
+    return shapes
+
+
+def matmul_ceiling(layers: list[tuple[int, int, int, bool]], repeat: int) -> tuple[float, float]:
+    """Bare bf16 matmuls of the given (rows, in, out, input_grad) layers, forward + backward.
+
+    Returns (flops, seconds) of one pass over all layers."""
+    ops = []
+    for m, k, n, in_grad in layers:
+        x = torch.randn(m, k, dtype=torch.bfloat16)
+        w = torch.randn(n, k, dtype=torch.bfloat16)
+        g = torch.randn(m, n, dtype=torch.bfloat16)
+        ops.append((x, w, g, in_grad))
+
+    def run():
+        for x, w, g, in_grad in ops:
+            x @ w.T  # forward
+            g.T @ x  # weight gradient
+            if in_grad:
+                g @ w  # input gradient
+
+    flops = sum(2 * m * k * n * (3 if in_grad else 2) for m, k, n, in_grad in layers)
+    return flops, best_time(run, repeat)
+
+
+def bench(name: str, model_cfg: ModelConfig, k: int, s: int, repeat: int) -> dict:
+    model = I3DMM(model_cfg, seed=0)
+    latents = LatentTables(k, 4, 4, 3, model_cfg, seed=1)
+    module = TrainModule(model, latents, torch.zeros(k, 2, 3))
+    opt = make_optimizer(module, TrainConfig())
+    gen = torch.Generator().manual_seed(0)
+    lms = torch.rand(k, 16, 3, generator=gen) - 0.5
+    lms[0, 8:] = float("nan")  # one covered-ear scan: the learnable ear point is used
+    batch = {
+        "points": torch.rand(k, s, 3, generator=gen) * 2 - 1,
+        "sdf": torch.rand(k, s, generator=gen) * 0.2 - 0.1,
+        "rgb": torch.rand(k, s, 3, generator=gen),
+        "landmarks": lms,
+        "scan_rows": torch.arange(k),
+    }
+    ids = {
+        "geo_id": torch.arange(k),
+        "geo_ex": torch.arange(k) % 4,
+        "geo_h": torch.arange(k) % 4,
+        "col_id": torch.arange(k),
+        "col_h": torch.arange(k) % 3,
+    }
+    weights = LossWeights()
+    step_s = best_time(lambda: train_step(module, opt, batch, ids, weights, 1e-4), repeat)
+    fp32_s = best_time(
+        lambda: train_step(module, opt, batch, ids, weights, 1e-4, amp_dtype=None), 1, 1
+    )
+    counts = parameter_counts(model)
+    n_pts = k * s
+    rows = {"deform_net": k * (s + 16), "ref_net": n_pts, "color_net": n_pts}
+    layers = [
+        (rows[net], i, o, g) for net in rows for i, o, g in point_layer_shapes(getattr(model, net))
+    ]
+    exec_flops = sum(2 * m * i * o * (3 if g else 2) for m, i, o, g in layers)
+    ceil_flops, ceil_s = matmul_ceiling(layers, repeat)
+    nominal = 6 * counts["total"] * n_pts
+    return {
+        "config": name,
+        "params": counts,
+        "batch": f"{k} scans x {s} samples",
+        "step_s": step_s,
+        "step_fp32_s": fp32_s,
+        "points_per_s": n_pts / step_s,
+        "nominal_tflops": nominal / step_s / 1e12,
+        "executed_tflops": exec_flops / step_s / 1e12,
+        "ceiling_same_shapes_tflops": ceil_flops / ceil_s / 1e12,
+        "executed_vs_same_shapes": (exec_flops / step_s) / (ceil_flops / ceil_s),
+        "nominal_vs_same_shapes": (nominal / step_s) / (ceil_flops / ceil_s),
+        "bf16_speedup_vs_fp32": fp32_s / step_s,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--paper-scans", type=int, default=4, help="K for the paper size")
+    ap.add_argument("--paper-samples", type=int, default=4096, help="S for the paper size")
+    ap.add_argument("--only", choices=["demo", "paper"], help="run one configuration")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    results = []
+    for name, path in (("demo", "config/config.yaml"), ("paper", "config/paper.yaml")):
+        if args.only and args.only != name:
+            continue
+        cfg = load_yaml(path)
+        model_cfg = from_mapping(ModelConfig, cfg.get("model"))
+        train_cfg = from_mapping(TrainConfig, cfg.get("train"))
+        if name == "demo":
+            k, s = train_cfg.scans_per_batch, train_cfg.samples_per_scan
+        else:
+            k, s = args.paper_scans, args.paper_samples
+        results.append(bench(name, model_cfg, k, s, args.repeat))
+        print(json.dumps(results[-1], indent=1), flush=True)
+    a = torch.randn(4096, 4096, dtype=torch.bfloat16)
+    big_s = best_time(lambda: a @ a, args.repeat)
+    print(json.dumps({"ceiling_4096_bf16_tflops": 2 * 4096**3 / big_s / 1e12}), flush=True)
+
+
+if __name__ == "__main__":
+    main()

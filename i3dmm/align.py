@@ -1,0 +1,279 @@
+"""Rigid alignment: pairwise Procrustes, spectral transformation synchronisation, canonical gauge.
+
+Conventions: a transform is a (4, 4) homogeneous matrix acting on column vectors; points are
+rows, so ``apply(T, X) = X @ T[:3, :3].T + T[:3, 3]``. ``T[i, j]`` of a pairwise stack maps
+scan j's frame onto scan i's frame. All coordinates are millimetres.
+
+Synchronisation follows Bernard et al. (CVPR 2015): the pairwise rotations are stacked in a
+block matrix W (3n x 3n) that, without noise, equals U U^T with U the stacked per-scan
+rotations; its three leading eigenvectors give U up to one global rotation; each 3x3 block is
+projected back onto SO(3). Translations then follow from a linear least-squares problem over
+all pairs. The result is cycle-consistent and treats no scan as the reference.
+
+The gauge (the one global rigid motion the synchronisation leaves free) is fixed from the
+landmarks of the synchronised mean face: x = subject's left (right-eye centre -> left-eye
+centre), y = up (mouth centre -> eye centre, orthogonalised, optionally pitched by a fixed
+angle about x), z = x cross y = face direction; origin = centroid of the mean face's 8
+landmarks plus a fixed offset given in the canonical axes. The frame therefore cannot flip or
+drift when scans are added: it moves only as much as the mean face does.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from i3dmm.contract import EYE_CORNERS, MOUTH_CORNERS, NOSE_TIP
+
+
+@dataclass(frozen=True)
+class AlignConfig:
+    """Settings of the alignment and normalisation (config section ``preprocess.align``)."""
+
+    #: Offset (mm) of the model origin from the mean face's landmark centroid, in the
+    #: canonical axes (x left, y up, z forward): puts the origin near the head's centre.
+    origin_offset_mm: tuple[float, float, float] = (0.0, 10.0, -85.0)
+    #: Rotation (degrees) about x applied after the eye/mouth frame, so that y follows the
+    #: head's longitudinal axis rather than the face plane (positive tilts the face up).
+    pitch_deg: float = 0.0
+    #: Millimetres per model unit; null computes it from the training heads' extents.
+    mm_per_unit: float | None = None
+    #: Free space left inside the cube [-1, 1]^3 when the scale is computed (fraction).
+    cube_margin: float = 0.05
+    #: A computed ``mm_per_unit`` is rounded up to a multiple of this (mm), so adding scans
+    #: rarely changes it.
+    scale_step_mm: float = 10.0
+    #: A scan keeps its previous transform unless a point of its face moved by more than
+    #: this (mm) ...
+    tol_mm: float = 0.05
+    #: ... or its rotation changed by more than this (degrees).
+    tol_deg: float = 0.01
+
+    def check(self) -> None:
+        if self.mm_per_unit is not None and self.mm_per_unit <= 0:
+            raise ValueError("preprocess.align.mm_per_unit must be > 0")
+        if not 0 <= self.cube_margin < 1:
+            raise ValueError("preprocess.align.cube_margin must be in [0, 1)")
+        if self.scale_step_mm <= 0:
+            raise ValueError("preprocess.align.scale_step_mm must be > 0")
+        if self.tol_mm < 0 or self.tol_deg < 0:
+            raise ValueError("preprocess.align.tol_mm and tol_deg must be >= 0")
+
+
+def apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a (4, 4) transform to (..., 3) points."""
+    T = np.asarray(T, dtype=np.float64)
+    return np.asarray(points, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+
+
+def rigid(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation and (3,) translation -> (4, 4)."""
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    return T
+
+
+def project_so3(M: np.ndarray) -> np.ndarray:
+    """Nearest rotation (Frobenius) to a (3, 3) matrix."""
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    return U @ D @ Vt
+
+
+def procrustes(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Rigid (rotation + translation, no scale) least-squares fit: dst ~ R src + t.
+
+    src, dst (K, 3) corresponding points, K >= 3, not collinear. Returns (4, 4).
+    """
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3 or len(src) < 3:
+        raise ValueError(f"src and dst must both be (K>=3, 3), got {src.shape}, {dst.shape}")
+    if not (np.all(np.isfinite(src)) and np.all(np.isfinite(dst))):
+        raise ValueError("src and dst must be finite")
+    ms, md = src.mean(axis=0), dst.mean(axis=0)
+    H = (src - ms).T @ (dst - md)
+    R = project_so3(H.T)
+    return rigid(R, md - R @ ms)
+
+
+def pairwise_procrustes(faces: np.ndarray) -> np.ndarray:
+    """All pairwise rigid fits: faces (n, K, 3) -> T (n, n, 4, 4), T[i, j] maps j onto i."""
+    faces = np.asarray(faces, dtype=np.float64)
+    if faces.ndim != 3 or faces.shape[2] != 3 or len(faces) < 1:
+        raise ValueError(f"faces must have shape (n, K, 3), got {faces.shape}")
+    n = len(faces)
+    T = np.tile(np.eye(4), (n, n, 1, 1))
+    for i in range(n):
+        for j in range(i + 1, n):
+            T[i, j] = procrustes(faces[j], faces[i])
+            T[j, i] = np.linalg.inv(T[i, j])
+    return T
+
+
+def synchronise(T: np.ndarray) -> np.ndarray:
+    """Spectral transformation synchronisation of pairwise transforms.
+
+    T (n, n, 4, 4) with T[i, j] mapping frame j onto frame i. Returns A (n, 4, 4) mapping
+    each frame i into one common frame (defined up to a global rigid motion), such that
+    A[i]^-1 A[j] approximates T[i, j] in the least-squares sense (exact without noise).
+    """
+    T = np.asarray(T, dtype=np.float64)
+    if T.ndim != 4 or T.shape[0] != T.shape[1] or T.shape[2:] != (4, 4):
+        raise ValueError(f"T must have shape (n, n, 4, 4), got {T.shape}")
+    n = T.shape[0]
+    # Rotations: W[i, j] = R_ij ~ P_i^T P_j, so W = U U^T with U = [P_1^T; ...; P_n^T].
+    W = T[:, :, :3, :3].transpose(0, 2, 1, 3).reshape(3 * n, 3 * n)
+    W = 0.5 * (W + W.T)
+    _, vecs = np.linalg.eigh(W)
+    V = vecs[:, -3:] * math.sqrt(n)
+    blocks = V.reshape(n, 3, 3)
+    if np.sum(np.linalg.det(blocks) > 0) < n / 2:
+        blocks = -blocks
+    P = np.stack([project_so3(b).T for b in blocks])  # frame i -> common
+    # Translations: a_j - a_i = P_i t_ij for all ordered pairs i != j; gauge: sum(a) = 0.
+    rows_i, rows_j = np.nonzero(~np.eye(n, dtype=bool))
+    D = np.zeros((len(rows_i) + 1, n))
+    D[np.arange(len(rows_i)), rows_j] = 1.0
+    D[np.arange(len(rows_i)), rows_i] = -1.0
+    D[-1] = 1.0
+    rhs = np.zeros((len(rows_i) + 1, 3))
+    rhs[:-1] = np.einsum("kab,kb->ka", P[rows_i], T[rows_i, rows_j, :3, 3])
+    a = np.linalg.lstsq(D, rhs, rcond=None)[0]
+    return np.stack([rigid(P[i], a[i]) for i in range(n)])
+
+
+def chain_to_reference(T: np.ndarray, ref: int = 0) -> np.ndarray:
+    """Baseline: A[i] = T[ref, i] (every scan aligned to one reference by its pairwise fit)."""
+    T = np.asarray(T, dtype=np.float64)
+    if not 0 <= ref < T.shape[0]:
+        raise ValueError(f"ref must index a scan, got {ref}")
+    return T[ref].copy()
+
+
+def canonical_gauge(
+    mean_face: np.ndarray, origin_offset_mm=(0.0, 0.0, 0.0), pitch_deg: float = 0.0
+) -> np.ndarray:
+    """(4, 4) rigid map from the common frame to the canonical frame, from an (8, 3) face.
+
+    Raises ``ValueError`` when the face is degenerate or mirrored (nose behind the eyes).
+    """
+    M = np.asarray(mean_face, dtype=np.float64)
+    if M.shape != (8, 3) or not np.all(np.isfinite(M)):
+        raise ValueError(f"mean_face must be finite with shape (8, 3), got {M.shape}")
+    right_eye = M[list(EYE_CORNERS[:2])].mean(axis=0)
+    left_eye = M[list(EYE_CORNERS[2:])].mean(axis=0)
+    eyes = M[list(EYE_CORNERS)].mean(axis=0)
+    mouth = M[list(MOUTH_CORNERS)].mean(axis=0)
+    x = left_eye - right_eye
+    up = eyes - mouth
+    if np.linalg.norm(x) == 0 or np.linalg.norm(up) == 0:
+        raise ValueError("mean_face: eye centres or eye/mouth centres coincide")
+    x /= np.linalg.norm(x)
+    y = up - (up @ x) * x
+    if np.linalg.norm(y) < 1e-9:
+        raise ValueError("mean_face: mouth lies on the eye line")
+    y /= np.linalg.norm(y)
+    z = np.cross(x, y)
+    if (M[NOSE_TIP] - eyes) @ z <= 0:
+        raise ValueError("mean_face: nose tip is behind the eyes (mirrored or misordered)")
+    c, s = math.cos(math.radians(pitch_deg)), math.sin(math.radians(pitch_deg))
+    y, z = c * y - s * z, s * y + c * z
+    R = np.stack([x, y, z])
+    origin = M.mean(axis=0) + R.T @ np.asarray(origin_offset_mm, dtype=np.float64)
+    return rigid(R, -R @ origin)
+
+
+@dataclass(frozen=True)
+class Alignment:
+    """Result of :func:`align_faces` for n scans."""
+
+    transforms: np.ndarray  # (n, 4, 4): scan frame (mm) -> canonical frame (mm)
+    mean_face: np.ndarray  # (8, 3): synchronised mean face in the canonical frame
+    residual_mm: np.ndarray  # (n,): RMS distance of each aligned face to the mean face
+
+
+def align_faces(
+    faces: np.ndarray, cfg: AlignConfig, method: str = "sync", reference: int = 0
+) -> Alignment:
+    """Rigidly align n faces (n, 8, 3) mm into the canonical frame.
+
+    ``method`` "sync" (transformation synchronisation) or "chain" (pairwise fits to scan
+    ``reference``, the baseline). The mean face is refined by one Procrustes step of every
+    face onto it, which keeps the result reference-free.
+    """
+    faces = np.asarray(faces, dtype=np.float64)
+    if faces.ndim != 3 or faces.shape[1:] != (8, 3) or len(faces) < 1:
+        raise ValueError(f"faces must have shape (n, 8, 3), got {faces.shape}")
+    if not np.all(np.isfinite(faces)):
+        raise ValueError("faces must be finite")
+    if method not in ("sync", "chain"):
+        raise ValueError(f"method must be 'sync' or 'chain', got {method!r}")
+    T = pairwise_procrustes(faces)
+    A = synchronise(T) if method == "sync" else chain_to_reference(T, reference)
+    aligned = np.stack([apply(A[i], faces[i]) for i in range(len(faces))])
+    G = canonical_gauge(aligned.mean(axis=0), cfg.origin_offset_mm, cfg.pitch_deg)
+    A = np.einsum("ab,nbc->nac", G, A)
+    aligned = np.stack([apply(A[i], faces[i]) for i in range(len(faces))])
+    mean = aligned.mean(axis=0)
+    res = np.sqrt(((aligned - mean) ** 2).sum(axis=2).mean(axis=1))
+    return Alignment(transforms=A, mean_face=mean, residual_mm=res)
+
+
+def register_face(face: np.ndarray, mean_face: np.ndarray) -> tuple[np.ndarray, float]:
+    """Align one (8, 3) face onto the canonical mean face: ((4, 4) transform, RMS mm)."""
+    T = procrustes(face, mean_face)
+    res = float(np.sqrt(((apply(T, face) - mean_face) ** 2).sum(axis=1).mean()))
+    return T, res
+
+
+def relative_error(A_i: np.ndarray, A_j: np.ndarray, B_i: np.ndarray, B_j: np.ndarray):
+    """Gauge-free error of relative pose A_j^-1 A_i vs B_j^-1 B_i: (degrees, mm at origin).
+
+    The translation error is measured at the origin of frame i.
+    """
+    rel_a = np.linalg.inv(A_j) @ A_i
+    rel_b = np.linalg.inv(B_j) @ B_i
+    D = np.linalg.inv(rel_b) @ rel_a
+    cos = np.clip((np.trace(D[:3, :3]) - 1) / 2, -1.0, 1.0)
+    return math.degrees(math.acos(cos)), float(np.linalg.norm(rel_a[:3, 3] - rel_b[:3, 3]))
+
+
+def transform_change(old: np.ndarray, new: np.ndarray, points: np.ndarray) -> tuple[float, float]:
+    """How far ``new`` moved from ``old``: (max displacement of (K, 3) points, degrees)."""
+    disp = np.linalg.norm(apply(new, points) - apply(old, points), axis=1).max()
+    R = np.asarray(new)[:3, :3] @ np.asarray(old)[:3, :3].T
+    cos = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
+    return float(disp), math.degrees(math.acos(cos))
+
+
+def keep_previous(
+    old: dict | None, new: dict, points: np.ndarray, cfg: AlignConfig
+) -> tuple[dict, bool]:
+    """Return ``old`` unchanged if ``new`` is within tolerance of it, else ``new``.
+
+    old/new are per-scan alignment records with ``matrix`` (4x4 raw -> canonical mm) and
+    ``mm_per_unit``; points (K, 3) are the scan's landmarks in raw coordinates. The second
+    value says whether the old record was kept.
+    """
+    if old is None or old.get("mm_per_unit") != new["mm_per_unit"]:
+        return new, False
+    if old.get("scan") != new.get("scan") or "matrix" not in old:
+        return new, False
+    disp, deg = transform_change(np.asarray(old["matrix"]), np.asarray(new["matrix"]), points)
+    if disp <= cfg.tol_mm and deg <= cfg.tol_deg:
+        return old, True
+    return new, False
+
+
+def dataset_scale(max_abs_mm: float, cfg: AlignConfig) -> float:
+    """Millimetres per unit so a head reaching ``max_abs_mm`` fits [-1, 1]^3 with margin."""
+    if not max_abs_mm > 0:
+        raise ValueError(f"max_abs_mm must be > 0, got {max_abs_mm}")
+    if cfg.mm_per_unit is not None:
+        return float(cfg.mm_per_unit)
+    need = max_abs_mm / (1.0 - cfg.cube_margin)
+    return float(math.ceil(need / cfg.scale_step_mm - 1e-9) * cfg.scale_step_mm)

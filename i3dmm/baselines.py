@@ -1,0 +1,355 @@
+"""Baselines of the reconstruction table, evaluated by the same metric code as the fits.
+
+(a) mean shape: the model at the mean training codes (no fitting; extracted by the workflow
+    with :mod:`i3dmm.extract`);
+(b) nearest training scan: every training scan (preprocessed, model frame) aligned to the
+    test scan by a similarity Procrustes fit of the 8 face landmarks, the one with the lowest
+    Chamfer distance kept;
+(c) a linear PCA model (shape and colour per template vertex) built from the generator's dense
+    template correspondences of the training scans, fitted by the ICP procedure of the
+    supplementary ("Comparisons"): similarity Procrustes from the model's 8 landmarks to the
+    scan's, then closest-point iterations that update the coefficients and the rotation, with
+    scale and translation kept from the initialisation and landmark weight ``w_l``.
+
+All point arrays are float64 in the model frame unless said otherwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from i3dmm.metrics import nearest, point_metrics, sample_surface
+
+
+def similarity_procrustes(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Least-squares ``dst ~ s R src + t`` (Umeyama): src, dst (K>=3, 3) -> (s, R (3, 3), t)."""
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3 or len(src) < 3:
+        raise ValueError(f"src and dst must both be (K>=3, 3), got {src.shape}, {dst.shape}")
+    if not (np.isfinite(src).all() and np.isfinite(dst).all()):
+        raise ValueError("src and dst must be finite")
+    ms, md = src.mean(0), dst.mean(0)
+    a, b = src - ms, dst - md
+    var = (a**2).sum()
+    if var == 0:
+        raise ValueError("src points all coincide")
+    U, S, Vt = np.linalg.svd(b.T @ a)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    R = U @ D @ Vt
+    s = float(np.trace(np.diag(S) @ D) / var)
+    return s, R, md - s * R @ ms
+
+
+def rotation_about_origin(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Rotation ``R`` minimising ``sum |R src_i - dst_i|^2`` (no centring): (N, 3) -> (3, 3)."""
+    U, _, Vt = np.linalg.svd(np.asarray(dst, float).T @ np.asarray(src, float))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    return U @ D @ Vt
+
+
+# --------------------------------------------------------------------------- nearest scan
+
+
+def nearest_training_scan(
+    test_points: np.ndarray,
+    test_landmarks: np.ndarray,
+    train: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    n_points: int,
+    seed: int,
+) -> tuple[int, np.ndarray, list[float]]:
+    """Baseline (b): the training scan closest to the test scan after landmark alignment.
+
+    ``test_points`` (N, 3) samples of the test surface, ``test_landmarks`` (>= 8, 3) with the
+    8 face landmarks first; ``train`` a list of ``(verts (V, 3), faces (F, 3), landmarks
+    (>= 8, 3))``. Returns the index of the chosen scan, the 4x4 similarity that aligns it
+    (its frame -> the test scan's), and every scan's Chamfer distance (model units).
+    """
+    if not train:
+        raise ValueError("train must hold at least one training scan")
+    test_points = np.asarray(test_points, float)
+    chamfers, transforms = [], []
+    for verts, faces, lm in train:
+        s, R, t = similarity_procrustes(np.asarray(lm)[:8], np.asarray(test_landmarks)[:8])
+        pts, _ = sample_surface(verts, faces, n_points, seed)
+        aligned = s * pts @ R.T + t
+        chamfers.append(point_metrics(test_points, aligned, {})["chamfer"])
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = s * R, t
+        transforms.append(T)
+    best = int(np.argmin(chamfers))
+    return best, transforms[best], chamfers
+
+
+# --------------------------------------------------------------------------- PCA model
+
+
+@dataclass(frozen=True)
+class PcaModel:
+    """Linear model on template vertices: ``x(theta) = mean + basis^T theta``.
+
+    ``mean`` (T, 3), ``basis`` (K, T, 3) orthonormal shape components scaled by nothing,
+    ``std`` (K,) their training standard deviations, ``color_mean`` (T, 3) in [0, 1],
+    ``color_basis`` (Kc, T, 3), ``color_std`` (Kc,), ``faces`` (F, 3) the template's
+    triangles, ``landmark_vertices`` (8,) template vertices of the 8 face landmarks.
+    """
+
+    mean: np.ndarray
+    basis: np.ndarray
+    std: np.ndarray
+    color_mean: np.ndarray
+    color_basis: np.ndarray
+    color_std: np.ndarray
+    faces: np.ndarray
+    landmark_vertices: np.ndarray
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> PcaModel:
+        return cls(**{k: np.asarray(arrays[k]) for k in cls.__dataclass_fields__})
+
+
+def correspond_template(
+    template_verts: np.ndarray,
+    template_points: np.ndarray,
+    scan_verts: np.ndarray,
+    scan_colors: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A scan's position and colour of every template vertex, from dense correspondences.
+
+    ``template_points`` (V, 3) gives, for each of the scan's ``scan_verts`` (V, 3), its point on
+    the template (template frame; NaN rows for vertices without one, e.g. debris); each of the
+    template's ``template_verts`` (T, 3) takes the scan vertex whose template point is nearest. Returns positions (T, 3) (the scan's frame)
+    and colours (T, 3) (``scan_colors`` (V, 3) uint8 -> [0, 1]).
+    """
+    template_points = np.asarray(template_points, float)
+    scan_verts = np.asarray(scan_verts, float)
+    if template_points.shape != scan_verts.shape:
+        raise ValueError(
+            f"template_points {template_points.shape} must match scan_verts {scan_verts.shape}"
+        )
+    colors = np.asarray(scan_colors)
+    if len(colors) != len(scan_verts):
+        raise ValueError("scan_colors must have one row per scan vertex")
+    known = np.flatnonzero(np.isfinite(template_points).all(axis=1))  # NaN: no correspondence
+    if len(known) == 0:
+        raise ValueError("template_points has no finite row")
+    _, sub = nearest(template_verts, template_points[known])
+    idx = known[sub]
+    col = colors[idx, :3].astype(float)
+    if colors.dtype == np.uint8:
+        col /= 255.0
+    return scan_verts[idx], col
+
+
+def _pca(data: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """data (n, D) -> mean (D,), basis (k', D) orthonormal rows, std (k',); k' <= n - 1."""
+    mean = data.mean(0)
+    k = max(0, min(k, len(data) - 1))
+    if k == 0:
+        return mean, np.zeros((0, data.shape[1])), np.zeros(0)
+    _, S, Vt = np.linalg.svd(data - mean, full_matrices=False)
+    return mean, Vt[:k], S[:k] / np.sqrt(max(len(data) - 1, 1))
+
+
+def build_pca_model(
+    shapes: np.ndarray,
+    colors: np.ndarray,
+    faces: np.ndarray,
+    landmark_vertices: np.ndarray,
+    components: int,
+) -> PcaModel:
+    """PCA of corresponded training scans: shapes (n, T, 3) and colours (n, T, 3) -> model.
+
+    Keeps ``min(components, n - 1)`` components of each.
+    """
+    shapes = np.asarray(shapes, float)
+    colors = np.asarray(colors, float)
+    if shapes.ndim != 3 or shapes.shape[2] != 3 or len(shapes) < 1:
+        raise ValueError(f"shapes must be (n >= 1, T, 3), got {shapes.shape}")
+    if colors.shape != shapes.shape:
+        raise ValueError(f"colors must be {shapes.shape} like shapes, got {colors.shape}")
+    if components < 1:
+        raise ValueError(f"components must be >= 1, got {components}")
+    n, t, _ = shapes.shape
+    m, B, sd = _pca(shapes.reshape(n, -1), components)
+    cm, CB, csd = _pca(colors.reshape(n, -1), components)
+    return PcaModel(
+        mean=m.reshape(t, 3),
+        basis=B.reshape(-1, t, 3),
+        std=sd,
+        color_mean=cm.reshape(t, 3),
+        color_basis=CB.reshape(-1, t, 3),
+        color_std=csd,
+        faces=np.asarray(faces, np.int64),
+        landmark_vertices=np.asarray(landmark_vertices, np.int64),
+    )
+
+
+@dataclass(frozen=True)
+class PcaFit:
+    """A fitted PCA model: vertices (T, 3) in the scan's frame, colours (T, 3) in [0, 1],
+    coefficients, similarity (s, R, t) and the mean closest-point distance per iteration."""
+
+    verts: np.ndarray
+    colors: np.ndarray
+    theta: np.ndarray
+    scale: float
+    rotation: np.ndarray
+    translation: np.ndarray
+    history: list[float]
+
+
+def _ridge(A: np.ndarray, b: np.ndarray, reg: np.ndarray) -> np.ndarray:
+    """argmin |A x - b|^2 + sum reg x^2, A (M, K)."""
+    if A.shape[1] == 0:
+        return np.zeros(0)
+    return np.linalg.solve(A.T @ A + np.diag(reg), A.T @ b)
+
+
+def fit_pca_model(
+    model: PcaModel,
+    scan_points: np.ndarray,
+    scan_colors: np.ndarray | None,
+    scan_landmarks: np.ndarray,
+    iterations: int,
+    landmark_weight: float,
+    regularisation: float,
+) -> PcaFit:
+    """Fit the PCA model to a scan by ICP (supplementary, eq. "loss for fitting").
+
+    ``scan_points`` (N, 3) samples of the scan surface, ``scan_colors`` (N, 3) in [0, 1] or
+    None, ``scan_landmarks`` (>= 8, 3) with the 8 face landmarks first. Initialisation: the
+    similarity Procrustes fit of the model's mean landmarks to the scan's. Each iteration: the
+    closest scan point of every model vertex, then the coefficients (regularised least
+    squares, landmark rows weighted by ``landmark_weight``) and the rotation about the
+    origin (scale and translation stay at their initial values). Colours are fitted once at
+    the end from the closest points' colours.
+    """
+    scan_points = np.asarray(scan_points, float)
+    lm = np.asarray(scan_landmarks, float)[:8]
+    if lm.shape != (8, 3) or not np.isfinite(lm).all():
+        raise ValueError("scan_landmarks must hold 8 finite face landmarks first")
+    if iterations < 0 or landmark_weight < 0 or regularisation < 0:
+        raise ValueError("iterations, landmark_weight and regularisation must be >= 0")
+    t_count = len(model.mean)
+    k = len(model.std)
+    B = model.basis.reshape(k, -1).T  # (3T, K)
+    Bl = model.basis[:, model.landmark_vertices].reshape(k, -1).T  # (24, K)
+    mean_l = model.mean[model.landmark_vertices]
+    reg = regularisation / np.maximum(model.std, 1e-12) ** 2
+    s, R, t = similarity_procrustes(mean_l, lm)
+    theta = np.zeros(k)
+    history = []
+    wl = np.sqrt(landmark_weight)
+    for _ in range(iterations):
+        x = (model.mean.reshape(-1) + B @ theta).reshape(t_count, 3)
+        world = s * x @ R.T + t
+        dist, idx = nearest(world, scan_points)
+        history.append(float(dist.mean()))
+        y = scan_points[idx]
+        # rotation with the correspondences (scale and translation fixed)
+        R = rotation_about_origin(
+            s * np.vstack([x, wl * x[model.landmark_vertices]]),
+            np.vstack([y - t, wl * (lm - t)]),
+        )
+        y_local = (y - t) @ R / s
+        lm_local = (lm - t) @ R / s
+        A = np.vstack([B, wl * Bl])
+        b = np.concatenate(
+            [(y_local - model.mean).reshape(-1), wl * (lm_local - mean_l).reshape(-1)]
+        )
+        theta = _ridge(A, b, reg)
+    x = (model.mean.reshape(-1) + B @ theta).reshape(t_count, 3)
+    world = s * x @ R.T + t
+    if scan_colors is None:
+        colors = model.color_mean.copy()
+    else:
+        _, idx = nearest(world, scan_points)
+        kc = len(model.color_std)
+        C = model.color_basis.reshape(kc, -1).T
+        creg = regularisation / np.maximum(model.color_std, 1e-12) ** 2
+        beta = _ridge(C, (np.asarray(scan_colors)[idx] - model.color_mean).reshape(-1), creg)
+        colors = (model.color_mean.reshape(-1) + C @ beta).reshape(t_count, 3)
+    return PcaFit(world, np.clip(colors, 0, 1), theta, s, R, t, history)
+
+
+# --------------------------------------------------------------------------- mesh level
+
+
+def mesh_colors(mesh) -> np.ndarray | None:
+    """(V, 3) uint8 vertex colours of a ``trimesh.Trimesh``, or None if it has none."""
+    if mesh.visual.kind == "vertex":
+        return np.asarray(mesh.visual.vertex_colors)[:, :3].astype(np.uint8)
+    return None
+
+
+def nearest_baseline(test_mesh, test_landmarks: np.ndarray, train: dict, n_points: int, seed: int):
+    """Baseline (b) on meshes: ``train`` maps scan -> (``trimesh.Trimesh``, landmarks (16, 3)),
+    all in the model frame. Returns the chosen training mesh aligned to the test scan and a
+    dict with the chosen ``scan``, ``transform`` (4x4) and every scan's ``chamfer``."""
+    from i3dmm.extract import colored_mesh
+
+    if not train:
+        raise ValueError("train must hold at least one training scan")
+    names = sorted(train)
+    pts, _ = sample_surface(test_mesh.vertices, test_mesh.faces, n_points, seed)
+    items = [(train[s][0].vertices, train[s][0].faces, train[s][1]) for s in names]
+    best, T, chamfers = nearest_training_scan(pts, test_landmarks, items, n_points, seed)
+    mesh = train[names[best]][0]
+    verts = np.asarray(mesh.vertices) @ T[:3, :3].T + T[:3, 3]
+    info = {"scan": names[best], "transform": T, "chamfer": dict(zip(names, chamfers, strict=True))}
+    return colored_mesh(verts, mesh.faces, mesh_colors(mesh)), info
+
+
+def pca_from_correspondences(
+    template_mesh,
+    template_landmarks: np.ndarray,
+    scans: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+    components: int,
+) -> PcaModel:
+    """Build the PCA baseline from training scans with dense template correspondences.
+
+    ``template_mesh`` the generator's template (canonical frame), ``template_landmarks``
+    (16, 3) its landmarks; ``scans`` a list of ``(raw verts (V, 3), raw colours (V, 3) uint8,
+    template_points (V, 3), matrix (4, 4) raw -> model frame)``. Shapes are modelled in the
+    model frame, so a fit needs no further alignment than the landmark similarity.
+    """
+    if len(scans) < 2:
+        raise ValueError(f"the PCA baseline needs at least 2 training scans, got {len(scans)}")
+    tv = np.asarray(template_mesh.vertices, float)
+    _, lm_idx = nearest(np.asarray(template_landmarks, float)[:8], tv)
+    shapes, colors = [], []
+    for verts, cols, tpts, matrix in scans:
+        pos, col = correspond_template(tv, tpts, verts, cols)
+        m = np.asarray(matrix, float)
+        shapes.append(pos @ m[:3, :3].T + m[:3, 3])
+        colors.append(col)
+    return build_pca_model(
+        np.stack(shapes), np.stack(colors), template_mesh.faces, lm_idx, components
+    )
+
+
+def pca_baseline(model: PcaModel, test_mesh, test_landmarks: np.ndarray, cfg):
+    """Baseline (c): fit ``model`` to a test mesh (model frame) by ICP; ``cfg`` an
+    :class:`i3dmm.metrics.EvaluateConfig`. Returns (``trimesh.Trimesh`` with vertex colours,
+    :class:`PcaFit`)."""
+    from i3dmm.extract import colored_mesh
+
+    cols = mesh_colors(test_mesh)
+    pts, pcol = sample_surface(test_mesh.vertices, test_mesh.faces, cfg.points, cfg.seed, cols)
+    fit = fit_pca_model(
+        model,
+        pts,
+        pcol,
+        test_landmarks,
+        cfg.pca_iterations,
+        cfg.pca_landmark_weight,
+        cfg.pca_regularisation,
+    )
+    rgb = (np.clip(fit.colors, 0, 1) * 255 + 0.5).astype(np.uint8)
+    return colored_mesh(fit.verts, model.faces, rgb), fit

@@ -1,0 +1,244 @@
+"""Fitting the trained model to a test scan (paper section 4.1, "Reconstruction").
+
+The network is frozen; only the scan's geometry and colour codes ``z_geo``, ``z_col`` are
+optimised with Adam on the scan's SDF + colour samples, minimising the training loss without
+the landmark term (geometry, deformation, colour, latent regulariser:
+:func:`i3dmm.losses.total_loss`). As in the official code (``fit_i3DMM_to_mesh.py``) each
+step draws a random subset of the samples, the two codes have their own Adam optimiser, and
+the learning rate drops by ``lr_decay`` once, at ``lr_decay_at`` of the iterations. The codes
+start from the mean training codes; restarts perturb that start and keep the best fit.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from i3dmm.losses import LossWeights, total_loss
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Latent fitting settings (section ``fit`` of the config)."""
+
+    #: Adam iterations per restart (official code: 800).
+    iterations: int = 120
+    #: Samples drawn per iteration (official code: 16384).
+    samples_per_step: int = 2048
+    #: Initial learning rate (official code: 5e-3) ...
+    lr: float = 5e-3
+    #: ... multiplied by lr_decay once at lr_decay_at * iterations (official: 0.1 at 0.5).
+    lr_decay: float = 0.1
+    lr_decay_at: float = 0.5
+    #: Number of fits from perturbed starts; the one with the lowest final loss is kept.
+    restarts: int = 1
+    #: Std of the start perturbation of restarts after the first (the first starts at the mean).
+    restart_std: float = 0.01
+    #: Samples used to compare restarts (a fixed subset, same for every restart).
+    eval_samples: int = 8192
+    #: bf16 autocast for the network passes (CPU and CUDA), as in training.
+    autocast: bool = True
+    #: Seed of the sample draws and restart perturbations.
+    seed: int = 0
+
+    def check(self) -> None:
+        if self.iterations < 1 or self.samples_per_step < 1 or self.eval_samples < 1:
+            raise ValueError("fit.iterations, fit.samples_per_step, fit.eval_samples must be >= 1")
+        if self.lr <= 0 or not 0 < self.lr_decay <= 1 or not 0 <= self.lr_decay_at <= 1:
+            raise ValueError("fit.lr must be > 0, fit.lr_decay in (0, 1], lr_decay_at in [0, 1]")
+        if self.restarts < 1 or self.restart_std < 0:
+            raise ValueError("fit.restarts must be >= 1 and fit.restart_std >= 0")
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """A fitted scan: codes (D_geo,), (D_col,), per-iteration loss terms of the kept restart,
+    each restart's final loss, and the wall time."""
+
+    z_geo: torch.Tensor
+    z_col: torch.Tensor
+    history: list[dict[str, float]]
+    restart_losses: list[float]
+    seconds: float
+
+
+def _autocast(device: torch.device, enabled: bool):
+    return torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=enabled)
+
+
+def _loss(model, weights, x, sdf, rgb, zg, zc, autocast, device, latent_scale):
+    with _autocast(device, autocast):
+        out = model(x[None], zg[None], zc[None])
+    return total_loss(
+        weights,
+        out["sdf"].float(),
+        sdf[None],
+        out["rgb"].float(),
+        rgb[None],
+        out["delta"].float(),
+        zg[None],
+        zc[None],
+        latent_scale=latent_scale,
+    )
+
+
+def fit_latents(
+    model: torch.nn.Module,
+    points: np.ndarray,
+    sdf: np.ndarray,
+    rgb: np.ndarray,
+    z_geo_init: torch.Tensor,
+    z_col_init: torch.Tensor,
+    cfg: FitConfig,
+    weights: LossWeights,
+    device: str = "cpu",
+    latent_scale: float = 1.0,
+) -> FitResult:
+    """Optimise one scan's codes with the network frozen.
+
+    ``points`` (N, 3) model frame, ``sdf`` (N,), ``rgb`` (N, 3) in [0, 1] (a scan's samples),
+    ``z_geo_init`` (D_geo,), ``z_col_init`` (D_col,) the start (mean training codes).
+    ``latent_scale`` multiplies w_r as in training (e.g. 1 / samples for the per-sample
+    normalisation of the official code).
+    Returns a :class:`FitResult` with codes on the CPU.
+    """
+    points = np.asarray(points, dtype=np.float32)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
+        raise ValueError(f"points must be a non-empty (N, 3) array, got {points.shape}")
+    n = len(points)
+    sdf = np.asarray(sdf, dtype=np.float32).reshape(-1)
+    rgb = np.asarray(rgb, dtype=np.float32)
+    if sdf.shape != (n,):
+        raise ValueError(f"sdf must be ({n},), got {sdf.shape}")
+    if rgb.shape != (n, 3):
+        raise ValueError(f"rgb must be ({n}, 3), got {rgb.shape}")
+    z_geo_init = torch.as_tensor(z_geo_init, dtype=torch.float32).reshape(-1)
+    z_col_init = torch.as_tensor(z_col_init, dtype=torch.float32).reshape(-1)
+    for name, z, dim in (
+        ("z_geo_init", z_geo_init, getattr(model, "geo_dim", None)),
+        ("z_col_init", z_col_init, getattr(model, "col_dim", None)),
+    ):
+        if dim is not None and z.shape != (dim,):
+            raise ValueError(f"{name} must have shape ({dim},), got {tuple(z.shape)}")
+    dev = torch.device(device)
+    model = model.to(dev).eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    x_all = torch.from_numpy(points).to(dev)
+    s_all = torch.from_numpy(sdf).to(dev)
+    c_all = torch.from_numpy(rgb).to(dev)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    eval_idx = torch.randperm(n, generator=gen)[: cfg.eval_samples].to(dev)
+    decay_step = int(round(cfg.lr_decay_at * cfg.iterations))
+    per_step = min(cfg.samples_per_step, n)
+    start = time.perf_counter()
+    best = None
+    restart_losses = []
+    for r in range(cfg.restarts):
+        noise_g = torch.randn(z_geo_init.shape, generator=gen) * cfg.restart_std * (r > 0)
+        noise_c = torch.randn(z_col_init.shape, generator=gen) * cfg.restart_std * (r > 0)
+        zg = (z_geo_init + noise_g).to(dev).requires_grad_(True)
+        zc = (z_col_init + noise_c).to(dev).requires_grad_(True)
+        opt_g = torch.optim.Adam([zg], lr=cfg.lr)
+        opt_c = torch.optim.Adam([zc], lr=cfg.lr)
+        history = []
+        for it in range(cfg.iterations):
+            if it == decay_step and cfg.lr_decay != 1.0:
+                for opt in (opt_g, opt_c):
+                    for group in opt.param_groups:
+                        group["lr"] = cfg.lr * cfg.lr_decay
+            idx = torch.randint(0, n, (per_step,), generator=gen).to(dev)
+            loss, terms = _loss(
+                model,
+                weights,
+                x_all[idx],
+                s_all[idx],
+                c_all[idx],
+                zg,
+                zc,
+                cfg.autocast,
+                dev,
+                latent_scale,
+            )
+            opt_g.zero_grad(set_to_none=True)
+            opt_c.zero_grad(set_to_none=True)
+            loss.backward()
+            opt_g.step()
+            opt_c.step()
+            history.append({k: float(v) for k, v in terms.items()})
+            if it % 50 == 0 or it == cfg.iterations - 1:
+                log.info("restart %d iteration %d loss %.5f", r, it, history[-1]["total"])
+        with torch.no_grad():
+            final, _ = _loss(
+                model,
+                weights,
+                x_all[eval_idx],
+                s_all[eval_idx],
+                c_all[eval_idx],
+                zg,
+                zc,
+                cfg.autocast,
+                dev,
+                latent_scale,
+            )
+        restart_losses.append(float(final))
+        if best is None or float(final) < best[0]:
+            best = (float(final), zg.detach().cpu(), zc.detach().cpu(), history)
+    _, zg, zc, history = best
+    return FitResult(zg, zc, history, restart_losses, time.perf_counter() - start)
+
+
+def pick_device() -> str:
+    """``"cuda"`` when a GPU is visible, else ``"cpu"``."""
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def fit_checkpoint(ckpt, samples: dict[str, np.ndarray], cfg: FitConfig, device: str = "cpu"):
+    """Fit a trained model (:class:`i3dmm.train.Checkpoint`) to one scan's samples.
+
+    ``samples`` holds ``points`` (N, 3), ``sdf`` (N,), ``rgb`` (N, 3) (a samples npz). Starts
+    from the mean training codes; loss weights, and the per-sample normalisation of the latent
+    term, are the ones the model was trained with. Returns a :class:`FitResult`.
+    """
+    from i3dmm.config import from_mapping
+    from i3dmm.train import TrainConfig
+
+    for key in ("points", "sdf", "rgb"):
+        if key not in samples:
+            raise ValueError(f"samples lack {key!r}")
+    train_cfg = from_mapping(TrainConfig, ckpt.config.get("train", {}))
+    scale = 1.0 / min(cfg.samples_per_step, len(samples["points"]))
+    z_geo, z_col = ckpt.mean_codes()
+    return fit_latents(
+        ckpt.model,
+        samples["points"],
+        samples["sdf"],
+        samples["rgb"],
+        z_geo.cpu(),
+        z_col.cpu(),
+        cfg,
+        train_cfg.loss,
+        device=device,
+        latent_scale=scale if train_cfg.latent_per_sample else 1.0,
+    )
+
+
+def latents_record(scan: str, result: FitResult, cfg: FitConfig) -> dict:
+    """What ``results/fits/{scan}/latents.pt`` holds: codes, restart losses, time, config."""
+    from i3dmm.config import to_mapping
+
+    return {
+        "scan": scan,
+        "z_geo": result.z_geo,
+        "z_col": result.z_col,
+        "restart_losses": result.restart_losses,
+        "seconds": result.seconds,
+        "final": result.history[-1] if result.history else {},
+        "config": to_mapping(cfg),
+    }

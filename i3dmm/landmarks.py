@@ -1,0 +1,222 @@
+"""Landmark lifting (2D pixels -> 3D mesh points) and optional dlib face landmark detection.
+
+The paper detects dlib's 68 face landmarks on the front image, keeps 8 of them (eye corners,
+nose tip, mouth corners, chin) and transfers them onto the mesh; ear landmarks are annotated in
+3D. Here a landmark given as a pixel of a calibrated camera is lifted by casting the camera ray
+through the pixel and taking the first hit on the mesh (open3d ``RaycastingScene``).
+
+All functions are pure: arrays in, arrays out; file access is in :mod:`i3dmm.io`.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from i3dmm.contract import (
+    ALL_LANDMARKS,
+    EYE_CORNERS,
+    Camera,
+    RawLandmarks,
+    ScanError,
+)
+
+#: dlib 68-point indices of our 8 face landmarks, in ``FACE_LANDMARKS`` order
+#: (right eye outer/inner, left eye inner/outer, nose tip, mouth right/left, chin).
+DLIB68_TO_FACE: tuple[int, ...] = (36, 39, 42, 45, 30, 48, 54, 8)
+
+
+@dataclass(frozen=True)
+class LandmarkConfig:
+    """Settings of landmark lifting/detection (config section ``landmarks``)."""
+
+    #: Plausible range (mm) of the distance between the two outer eye corners (scale check).
+    eye_span_mm: tuple[float, float] = (40.0, 160.0)
+    #: Plausible range (mm) of the raw mesh's bounding-box diagonal (head with shoulders).
+    mesh_size_mm: tuple[float, float] = (120.0, 2500.0)
+    #: Face landmarks whose second singular value is below this fraction of the first
+    #: (after centring) are rejected as collinear.
+    collinear_tol: float = 0.05
+    #: Image upsampling steps of dlib's face detector (detect mode only).
+    detector_upsample: int = 1
+
+    def check(self) -> None:
+        for name in ("eye_span_mm", "mesh_size_mm"):
+            lo, hi = getattr(self, name)
+            if not 0 < lo < hi:
+                raise ValueError(f"landmarks.{name} must be an increasing pair > 0")
+        if not 0 < self.collinear_tol < 1:
+            raise ValueError("landmarks.collinear_tol must be in (0, 1)")
+        if self.detector_upsample < 0:
+            raise ValueError("landmarks.detector_upsample must be >= 0")
+
+
+def cast_rays(
+    vertices: np.ndarray, faces: np.ndarray, origins: np.ndarray, directions: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """First intersection of rays with a triangle mesh.
+
+    vertices (V, 3), faces (F, 3) int, origins (N, 3), directions (N, 3) (need not be unit).
+    Returns hit points (N, 3) (NaN where the ray misses) and a boolean hit mask (N,).
+    """
+    import open3d as o3d
+
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces)
+    origins = np.asarray(origins, dtype=np.float64)
+    directions = np.asarray(directions, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
+        raise ValueError(f"vertices must have shape (V, 3) with V > 0, got {vertices.shape}")
+    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
+        raise ValueError(f"faces must have shape (F, 3) with F > 0, got {faces.shape}")
+    if origins.shape != directions.shape or origins.ndim != 2 or origins.shape[1] != 3:
+        raise ValueError("origins and directions must both have shape (N, 3)")
+    # Ray cast in float32 around the mesh centre, to keep precision for far-off coordinates.
+    centre = vertices.mean(axis=0)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor((vertices - centre).astype(np.float32)),
+        o3d.core.Tensor(faces.astype(np.uint32)),
+    )
+    d = directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    rays = np.concatenate([origins - centre, d], axis=1).astype(np.float32)
+    ans = scene.cast_rays(o3d.core.Tensor(rays))
+    t = ans["t_hit"].numpy().astype(np.float64)
+    hit = np.isfinite(t)
+    points = np.full_like(origins, np.nan)
+    points[hit] = origins[hit] + t[hit, None] * d[hit]
+    return points, hit
+
+
+def lift_pixels(
+    scan: str, vertices: np.ndarray, faces: np.ndarray, camera: Camera, pixels: np.ndarray
+) -> np.ndarray:
+    """Lift (N, 2) pixels of ``camera`` to the first mesh hit, (N, 3) in mesh coordinates.
+
+    Raises :class:`ScanError` naming the landmarks whose rays miss the mesh.
+    """
+    pixels = np.asarray(pixels, dtype=np.float64)
+    if pixels.ndim != 2 or pixels.shape[1] != 2:
+        raise ValueError(f"pixels must have shape (N, 2), got {pixels.shape}")
+    origins, dirs = camera.rays(pixels)
+    points, hit = cast_rays(vertices, faces, origins, dirs)
+    if not hit.all():
+        names = [ALL_LANDMARKS[i] if len(pixels) == 8 else str(i) for i in np.flatnonzero(~hit)]
+        raise ScanError(scan, f"camera rays of landmarks {names} miss the mesh")
+    return points
+
+
+def check_face_landmarks(scan: str, face_mm: np.ndarray, cfg: LandmarkConfig) -> None:
+    """Validate (8, 3) face landmarks in mm: finite, not collinear, head-sized."""
+    face_mm = np.asarray(face_mm, dtype=np.float64)
+    if face_mm.shape != (8, 3):
+        raise ScanError(scan, f"need 8 face landmarks (8, 3), got shape {face_mm.shape}")
+    if not np.all(np.isfinite(face_mm)):
+        raise ScanError(scan, "face landmarks contain NaN or infinite values")
+    sv = np.linalg.svd(face_mm - face_mm.mean(axis=0), compute_uv=False)
+    if sv[0] <= 0 or sv[1] < cfg.collinear_tol * sv[0]:
+        raise ScanError(scan, "face landmarks are collinear (or coincide)")
+    span = float(np.linalg.norm(face_mm[EYE_CORNERS[0]] - face_mm[EYE_CORNERS[3]]))
+    lo, hi = cfg.eye_span_mm
+    if not lo <= span <= hi:
+        raise ScanError(
+            scan,
+            f"outer eye corners are {span:.1f} mm apart, outside [{lo}, {hi}] mm: "
+            "wrong 'units' or not a head",
+        )
+
+
+def check_mesh_size(scan: str, vertices: np.ndarray, mm_per_unit: float, cfg: LandmarkConfig):
+    """Raise :class:`ScanError` unless the mesh's bounding-box diagonal is head-sized."""
+    ext = np.ptp(np.asarray(vertices, dtype=np.float64), axis=0)
+    diag = float(np.linalg.norm(ext)) * mm_per_unit
+    lo, hi = cfg.mesh_size_mm
+    if not lo <= diag <= hi:
+        raise ScanError(
+            scan,
+            f"mesh bounding-box diagonal is {diag:.1f} mm, outside [{lo}, {hi}] mm: "
+            "wrong 'units' or not a head-sized object",
+        )
+
+
+def lift_landmarks(
+    scan: str,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    raw: RawLandmarks,
+    cfg: LandmarkConfig,
+    detected_2d: np.ndarray | None = None,
+) -> np.ndarray:
+    """All 16 landmarks of a scan in raw mesh coordinates converted to millimetres.
+
+    vertices (V, 3) and faces (F, 3) of the raw mesh (mesh units); ``raw`` the parsed landmarks
+    JSON; ``detected_2d`` (8, 2) pixels from :func:`detect_face_2d` when ``raw`` has neither
+    ``face_3d`` nor ``face_2d``. Returns (16, 3) float64 mm, NaN rows for covered ears.
+    Raises :class:`ScanError` for misses, collinear/degenerate landmarks or a scale mismatch.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
+        raise ScanError(scan, "mesh has no vertices")
+    s = raw.mm_per_unit
+    check_mesh_size(scan, vertices, s, cfg)
+    if raw.face_3d is not None:
+        face = raw.face_3d
+    else:
+        pixels = raw.face_2d if raw.face_2d is not None else detected_2d
+        if pixels is None:
+            raise ScanError(scan, "no face_3d/face_2d given and no detected landmarks passed")
+        if raw.camera is None:
+            raise ScanError(scan, "lifting 2D landmarks needs a 'camera'")
+        face = lift_pixels(scan, vertices, faces, raw.camera, pixels)
+    face_mm = np.asarray(face, dtype=np.float64) * s
+    check_face_landmarks(scan, face_mm, cfg)
+    return np.concatenate([face_mm, raw.ears_3d * s])
+
+
+def _dlib_model_path() -> Path:
+    """Path of dlib's 68-point predictor shipped by ``face-recognition-models``.
+
+    Located with ``find_spec`` because importing the package needs ``pkg_resources``.
+    """
+    spec = importlib.util.find_spec("face_recognition_models")
+    if spec is None or not spec.submodule_search_locations:
+        raise ImportError(
+            "face landmark detection needs the 'detect' extra: pip install '.[detect]'"
+        )
+    root = Path(next(iter(spec.submodule_search_locations)))
+    path = root / "models" / "shape_predictor_68_face_landmarks.dat"
+    if not path.exists():
+        raise ImportError(f"dlib model {str(path)!r} is missing")
+    return path
+
+
+def detect_face_2d(scan: str, image: np.ndarray, upsample: int = 1) -> np.ndarray:
+    """Detect the 8 face landmarks of our order on an (H, W, 3) uint8 front image.
+
+    Uses dlib's frontal face detector and 68-point shape predictor (the largest face wins).
+    Returns (8, 2) float64 pixels (x right, y down). Raises :class:`ScanError` when no face is
+    found and ``ImportError`` when dlib / its model are not installed.
+    """
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"image must be (H, W, 3) uint8, got {image.shape} {image.dtype}")
+    try:
+        import dlib
+    except ImportError as exc:
+        raise ImportError(
+            "face landmark detection needs the 'detect' extra: pip install '.[detect]'"
+        ) from exc
+    model = _dlib_model_path()
+    detector = dlib.get_frontal_face_detector()
+    predictor = dlib.shape_predictor(str(model))
+    img = np.ascontiguousarray(image)
+    rects = detector(img, upsample)
+    if len(rects) == 0:
+        raise ScanError(scan, "no face found in the front image")
+    rect = max(rects, key=lambda r: r.width() * r.height())
+    shape = predictor(img, rect)
+    pts = np.array([[shape.part(i).x, shape.part(i).y] for i in range(68)], dtype=np.float64)
+    return pts[list(DLIB68_TO_FACE)]

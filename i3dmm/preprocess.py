@@ -1,0 +1,253 @@
+"""The preprocessing chain as file-level steps: lift -> crop -> align/register -> close.
+
+Each ``run_*`` function is what one workflow rule does: read its inputs through
+:mod:`i3dmm.io`, call the pure functions of :mod:`i3dmm.landmarks`, :mod:`i3dmm.crop`,
+:mod:`i3dmm.align` and :mod:`i3dmm.closing`, and write its outputs. Stage configuration is
+:class:`PreprocessConfig` (section ``preprocess``) and
+:class:`i3dmm.landmarks.LandmarkConfig` (section ``landmarks``).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from i3dmm import io
+from i3dmm.align import (
+    AlignConfig,
+    align_faces,
+    apply,
+    dataset_scale,
+    keep_previous,
+    register_face,
+)
+from i3dmm.closing import CloseConfig, close_head
+from i3dmm.contract import ALL_LANDMARKS, UNITS_TO_MM, ScanError
+from i3dmm.crop import CropConfig, crop_head, vertex_colors
+from i3dmm.landmarks import LandmarkConfig, detect_face_2d, lift_landmarks
+from i3dmm.qa import QAConfig
+
+log = logging.getLogger(__name__)
+PathLike = str | os.PathLike
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """Config section ``preprocess``: one sub-section per step."""
+
+    crop: CropConfig = field(default_factory=CropConfig)
+    align: AlignConfig = field(default_factory=AlignConfig)
+    close: CloseConfig = field(default_factory=CloseConfig)
+    qa: QAConfig = field(default_factory=QAConfig)
+
+
+def run_lift(scan: str, mesh_path: PathLike, landmarks_path: PathLike, cfg: LandmarkConfig, out):
+    """Raw mesh + landmarks JSON -> ``results/landmarks/{scan}.json`` (16 landmarks, mm)."""
+    raw = io.read_raw_landmarks(scan, landmarks_path)
+    mesh = io.load_mesh(mesh_path, scan)
+    detected = None
+    mode = "face_3d" if raw.face_3d is not None else "face_2d"
+    if raw.face_3d is None and raw.face_2d is None:
+        mode = "detect"
+        detected = detect_face_2d(scan, io.read_image(raw.image), cfg.detector_upsample)
+    lm = lift_landmarks(scan, mesh.vertices, mesh.faces, raw, cfg, detected)
+    io.write_json(
+        out,
+        {
+            "scan": scan,
+            "units": "mm",
+            "landmarks": lm,
+            "names": list(ALL_LANDMARKS),
+            "mesh_units": raw.units,
+            "source": mode,
+        },
+    )
+    log.info("%s: lifted landmarks (%s)", scan, mode)
+    return lm
+
+
+def read_lifted(scan: str, path: PathLike) -> tuple[np.ndarray, float]:
+    """A lifted landmarks JSON -> ((16, 3) mm, NaN rows), mm per raw mesh unit)."""
+    data = io.read_json(path)
+    lm = np.array([[np.nan] * 3 if r is None else r for r in data["landmarks"]], dtype=float)
+    if lm.shape != (16, 3):
+        raise ScanError(scan, f"lifted landmarks have shape {lm.shape}, expected (16, 3)")
+    return lm, UNITS_TO_MM[data.get("mesh_units", "mm")]
+
+
+def run_crop(scan: str, mesh_path: PathLike, lifted_path: PathLike, cfg: CropConfig, out):
+    """Raw mesh + lifted landmarks -> ``results/cropped/{scan}.ply`` (raw units, RGB)."""
+    import trimesh
+
+    from i3dmm.closing import merge_duplicates
+
+    mesh = io.load_mesh(mesh_path, scan)
+    lm, unit_mm = read_lifted(scan, lifted_path)
+    colors = vertex_colors(mesh)
+    v, f, c = merge_duplicates(mesh.vertices, mesh.faces, colors, 1e-4 / unit_mm)
+    v, f, c = crop_head(scan, v, f, c, lm[:8] / unit_mm, cfg)
+    out_mesh = trimesh.Trimesh(vertices=v, faces=f, vertex_colors=c, process=False)
+    io.write_mesh(out, out_mesh)
+    log.info("%s: cropped %d -> %d vertices", scan, len(mesh.vertices), len(v))
+    return out_mesh
+
+
+def _scale_matrix(s: float) -> np.ndarray:
+    return np.diag([s, s, s, 1.0])
+
+
+def _record(scan: str, T_mm: np.ndarray, unit_mm: float, mm_per_unit: float) -> dict:
+    """Per-scan alignment record: raw mesh coordinates -> canonical mm (4x4), scales."""
+    return {
+        "scan": scan,
+        "matrix": (T_mm @ _scale_matrix(unit_mm)).tolist(),
+        "mesh_unit_mm": unit_mm,
+        "mm_per_unit": mm_per_unit,
+    }
+
+
+def _write_record(path: PathLike, new: dict, lm_raw: np.ndarray, cfg: AlignConfig) -> bool:
+    """Write ``new``, or the file's previous record if within tolerance; True if kept."""
+    old = io.read_json(path) if os.path.exists(path) else None
+    rec, kept = keep_previous(old, new, lm_raw[np.all(np.isfinite(lm_raw), axis=1)], cfg)
+    io.write_json(path, rec)
+    return kept
+
+
+def run_align(
+    scans: list[str],
+    lifted_paths: list[PathLike],
+    cropped_paths: list[PathLike],
+    cfg: AlignConfig,
+    outs: list[PathLike],
+    summary_out: PathLike,
+) -> dict:
+    """Synchronise the training scans; write per-scan records and the summary.
+
+    Each per-scan output is rewritten with its previous content when the new transform is
+    within ``cfg.tol_mm`` / ``cfg.tol_deg`` of it (so Snakemake's checksums see no change).
+    The summary holds the mean face, the dataset scale and residuals.
+    """
+    if not (len(scans) == len(lifted_paths) == len(cropped_paths) == len(outs)):
+        raise ValueError("scans, lifted_paths, cropped_paths and outs must have equal lengths")
+    if len(scans) < 2:
+        raise ValueError(f"alignment needs at least 2 training scans, got {len(scans)}")
+    lifted = [read_lifted(s, p) for s, p in zip(scans, lifted_paths, strict=True)]
+    faces = np.stack([lm[:8] for lm, _ in lifted])
+    al = align_faces(faces, cfg)
+    reach = 0.0
+    for (_, unit_mm), path, T in zip(lifted, cropped_paths, al.transforms, strict=True):
+        v = io.load_mesh(path).vertices * unit_mm
+        reach = max(reach, float(np.abs(apply(T, v)).max()))
+    mpu = dataset_scale(reach, cfg)
+    kept = []
+    for scan, (lm, unit_mm), T, out in zip(scans, lifted, al.transforms, outs, strict=True):
+        if _write_record(out, _record(scan, T, unit_mm, mpu), lm / unit_mm, cfg):
+            kept.append(scan)
+    ears = np.stack([apply(T, lm[8:]) for (lm, _), T in zip(lifted, al.transforms, strict=True)])
+    seen = np.isfinite(ears).all(axis=2)  # (n, 8): ear landmark visible in scan
+    total = np.where(seen[..., None], ears, 0.0).sum(axis=0)
+    count = seen.sum(axis=0)[:, None]
+    mean_ears = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+    summary = {
+        "scans": scans,
+        "mm_per_unit": mpu,
+        "max_reach_mm": reach,
+        "mean_landmarks": np.concatenate([al.mean_face, mean_ears]),
+        "residual_mm": dict(zip(scans, al.residual_mm.tolist(), strict=True)),
+        "kept_previous": kept,
+    }
+    io.write_json(summary_out, summary)
+    log.info(
+        "aligned %d scans: median residual %.3f mm, %.1f mm per unit, %d kept previous",
+        len(scans),
+        float(np.median(al.residual_mm)),
+        mpu,
+        len(kept),
+    )
+    return summary
+
+
+def run_register(scan: str, lifted_path: PathLike, summary_path: PathLike, cfg, out) -> float:
+    """Align one (test) scan onto the training mean face; returns its residual (mm)."""
+    summary = io.read_json(summary_path)
+    mean_face = np.asarray(summary["mean_landmarks"][:8], dtype=float)
+    lm, unit_mm = read_lifted(scan, lifted_path)
+    T, res = register_face(lm[:8], mean_face)
+    kept = _write_record(out, _record(scan, T, unit_mm, summary["mm_per_unit"]), lm / unit_mm, cfg)
+    log.info("%s: registered, residual %.3f mm%s", scan, res, " (kept previous)" if kept else "")
+    return res
+
+
+def run_close(
+    scan: str,
+    cropped_path: PathLike,
+    lifted_path: PathLike,
+    align_path: PathLike,
+    cfg: CloseConfig,
+    out_head: PathLike,
+    out_transform: PathLike,
+    out_landmarks: PathLike,
+):
+    """Cropped head + alignment -> watertight normalised head, transform, model landmarks."""
+    mesh = io.load_mesh(cropped_path, scan)
+    rec = io.read_json(align_path)
+    colors = vertex_colors(mesh)
+    closed, M = close_head(
+        scan, mesh.vertices, mesh.faces, colors, np.asarray(rec["matrix"]), rec["mm_per_unit"], cfg
+    )
+    lm, unit_mm = read_lifted(scan, lifted_path)
+    io.write_mesh(out_head, closed)
+    io.write_json(out_transform, {"scan": scan, "matrix": M, "mm_per_unit": rec["mm_per_unit"]})
+    io.write_json(
+        out_landmarks,
+        {"scan": scan, "landmarks": apply(M, lm / unit_mm), "names": list(ALL_LANDMARKS)},
+    )
+    log.info("%s: closed head with %d vertices", scan, len(closed.vertices))
+    return closed
+
+
+def read_model_landmarks(path: PathLike) -> np.ndarray:
+    """``results/preprocessed/{scan}/landmarks.json`` -> (16, 3) model frame, NaN rows."""
+    data = io.read_json(path)
+    return np.array([[np.nan] * 3 if r is None else r for r in data["landmarks"]], dtype=float)
+
+
+def run_qa_render(scan: str, head_path: PathLike, landmarks_path: PathLike, size: int, out):
+    """Front + side render of one preprocessed head with its landmarks -> PNG."""
+    from i3dmm.qa import render_views
+
+    img = render_views(io.load_mesh(head_path, scan), read_model_landmarks(landmarks_path), size)
+    io.write_image(out, img)
+    return img
+
+
+def run_qa(
+    scans: list[str],
+    splits: list[str],
+    head_paths: list[PathLike],
+    landmark_paths: list[PathLike],
+    render_paths: list[PathLike],
+    summary_path: PathLike,
+    cols: int,
+    out_grid: PathLike,
+    out_table: PathLike,
+):
+    """The QA grid over all scans and ``preprocess.tsv`` (residual, watertight, vertices)."""
+    from i3dmm.qa import grid, head_row, qa_table
+
+    summary = io.read_json(summary_path)
+    mean = np.asarray(summary["mean_landmarks"], dtype=float)
+    rows = []
+    for scan, split, hp, lp in zip(scans, splits, head_paths, landmark_paths, strict=True):
+        mesh = io.load_mesh(hp, scan)
+        mpu = io.read_json(os.path.join(os.path.dirname(hp), "transform.json"))["mm_per_unit"]
+        rows.append(head_row(scan, split, mesh, read_model_landmarks(lp), mean, mpu))
+    table = qa_table(rows)
+    io.write_table(out_table, table)
+    images = [io.read_image(p) for p in render_paths]
+    io.write_image(out_grid, grid(images, scans, cols))
+    return table

@@ -1,0 +1,126 @@
+"""Quality-assurance renders, grids and tables of the preprocessed heads.
+
+Renders use :mod:`i3dmm.render` (ray casting). Heads are in the model frame (y up, z = face
+direction, x = subject's left, inside [-1, 1]^3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from i3dmm.contract import Camera
+
+
+@dataclass(frozen=True)
+class QAConfig:
+    """Settings of the QA renders (config section ``preprocess.qa``)."""
+
+    #: Side length (pixels) of each of the front and side views.
+    size: int = 192
+    #: Columns of the QA grid.
+    cols: int = 6
+
+    def check(self) -> None:
+        if self.size < 8:
+            raise ValueError("preprocess.qa.size must be >= 8")
+        if self.cols < 1:
+            raise ValueError("preprocess.qa.cols must be >= 1")
+
+#: Landmark dot colours: face red, left ear green, right ear blue.
+_DOT = {"face": (230, 30, 30), "left": (30, 180, 30), "right": (30, 60, 230)}
+
+
+def model_cameras(size: int = 256, distance: float = 4.0, fov_deg: float = 32.0):
+    """Front (from +z) and side (from +x, the subject's left) cameras looking at the origin."""
+    from i3dmm.render import look_at_camera
+
+    if size < 8:
+        raise ValueError(f"size must be >= 8, got {size}")
+    up = np.array([0.0, 1.0, 0.0])
+    front = look_at_camera(np.array([0.0, 0.0, distance]), np.zeros(3), up, fov_deg, size, size)
+    side = look_at_camera(np.array([distance, 0.0, 0.0]), np.zeros(3), up, fov_deg, size, size)
+    return front, side
+
+
+def _draw_visible(img, render, camera: Camera, points: np.ndarray, color, tol: float):
+    from i3dmm.render import draw_points
+
+    ok = np.all(np.isfinite(points), axis=1)
+    if not ok.any():
+        return img
+    pts = points[ok]
+    px = camera.project(pts)
+    z = (pts @ camera.R.T + camera.t)[:, 2]
+    h, w = render.depth.shape
+    col = np.clip(np.round(px[:, 0]).astype(int), 0, w - 1)
+    row = np.clip(np.round(px[:, 1]).astype(int), 0, h - 1)
+    visible = z <= render.depth[row, col] + tol
+    return draw_points(img, px[visible], color=color, radius=max(2.0, w / 100))
+
+
+def render_views(mesh, landmarks: np.ndarray, size: int = 256) -> np.ndarray:
+    """Front + side render of a model-frame head with its landmarks (visible ones) as dots.
+
+    mesh: ``trimesh.Trimesh``; landmarks (16, 3) model frame (NaN rows skipped).
+    Returns (size, 2 * size, 3) uint8.
+    """
+    from i3dmm.render import render_mesh
+
+    lm = np.asarray(landmarks, dtype=np.float64)
+    if lm.shape != (16, 3):
+        raise ValueError(f"landmarks must have shape (16, 3), got {lm.shape}")
+    views = []
+    for cam in model_cameras(size):
+        r = render_mesh(mesh, cam, size, size)
+        img = r.image()
+        for key, sl in (("face", slice(0, 8)), ("left", slice(8, 12)), ("right", slice(12, 16))):
+            img = _draw_visible(img, r, cam, lm[sl], _DOT[key], tol=0.03)
+        views.append(img)
+    return np.concatenate(views, axis=1)
+
+
+def grid(images: list[np.ndarray], labels: list[str], cols: int = 6) -> np.ndarray:
+    """Labelled images (all the same size) in a grid: (H', W', 3) uint8."""
+    from i3dmm.render import put_label, tile_images
+
+    if len(images) != len(labels):
+        raise ValueError("images and labels must have the same length")
+    if not images:
+        raise ValueError("images must not be empty")
+    tiles = [put_label(im, lab) for im, lab in zip(images, labels, strict=True)]
+    return tile_images(tiles, cols=min(cols, len(tiles)))
+
+
+def landmark_residual_mm(model_landmarks: np.ndarray, mean_mm: np.ndarray, mm_per_unit: float):
+    """RMS distance (mm) of a scan's 8 face landmarks (model frame) to the mean face (mm)."""
+    lm = np.asarray(model_landmarks, dtype=np.float64)[:8] * mm_per_unit
+    mean = np.asarray(mean_mm, dtype=np.float64)[:8]
+    return float(np.sqrt(((lm - mean) ** 2).sum(axis=1).mean()))
+
+
+def qa_table(rows: list[dict]) -> pd.DataFrame:
+    """The QA table: one row per scan, columns scan, residual_mm, watertight, vertices, ..."""
+    cols = ["scan", "split", "residual_mm", "watertight", "winding_consistent", "volume_ok"]
+    cols += ["inside_cube", "vertices"]
+    df = pd.DataFrame(rows)
+    missing = [c for c in cols if c not in df.columns]
+    if missing:
+        raise ValueError(f"rows lack keys {missing}")
+    return df[cols]
+
+
+def head_row(scan: str, split: str, mesh, model_landmarks, mean_mm, mm_per_unit) -> dict:
+    """One QA table row for a preprocessed head."""
+    return {
+        "scan": scan,
+        "split": split,
+        "residual_mm": round(landmark_residual_mm(model_landmarks, mean_mm, mm_per_unit), 4),
+        "watertight": bool(mesh.is_watertight),
+        "winding_consistent": bool(mesh.is_winding_consistent),
+        "volume_ok": bool(mesh.is_watertight and mesh.volume > 0),
+        "inside_cube": bool(np.abs(mesh.vertices).max() <= 1.0),
+        "vertices": int(len(mesh.vertices)),
+    }

@@ -1,0 +1,334 @@
+"""SDF + colour training samples of one head (the paper's "Mesh Sampling", section Training).
+
+A scan's samples are ``num_samples`` query points in the normalised model frame with their exact
+signed distance to the watertight head (negative inside) and the colour of the closest surface
+point. They are drawn in three groups (the ``kind`` of each sample):
+
+* ``0`` uniform surface: points uniform by area on the whole surface;
+* ``1`` landmark region: points uniform by area on the part of the surface inside spheres of
+  radius ``landmark_radius`` around the eye centres (mean of each eye's two corners), the nose
+  tip and the mouth centre (mean of the mouth corners); optionally also the ear centres;
+* ``2`` cube: points uniform in the cube ``[-cube_half_size, cube_half_size]^3``.
+
+Surface groups are mixed uniform : landmark = 1 : ``landmark_ratio`` (paper: 1 : 3; ratio 0 is
+the paper's "uniform sampling" ablation) and each surface point is moved off the surface by
+isotropic Gaussian noise.
+
+Defaults and why (L = length of the diagonal of the head's axis-aligned bounding box):
+
+* ``noise_std = 0.005`` (x L): the paper's perturbation, "standard deviation 0.005 times the
+  length of the bounding box".
+* ``noise_std_wide = 0.05`` (x L) for ``wide_fraction = 0.5`` of the surface points: the official
+  code (tarun738/i3DMM, ``meshToSDF.sampleSDFsFromMesh``) perturbs every surface point at two
+  levels a factor 10 apart (``nsDev=0.05`` and ``nsDev/10``), like DeepSDF and ``mesh-to-sdf``
+  (``0.0025`` and ``0.00025``). A level 10x wider than the paper's sigma supervises the field
+  further from the surface, where fitting and marching cubes still read it.
+* ``cube_fraction = 0.06`` uniform samples in the model cube: the official code keeps
+  ``nsPer = 0.94`` of its samples near the surface and draws the rest in the box ``[-1, 1]^3``
+  (``mesh-to-sdf`` uses the same 47/50 split with a unit sphere). They pin the SDF sign far
+  from the surface so no spurious surfaces appear in empty space.
+* ``landmark_radius = 0.15`` model units: the sphere radius of the official code in its
+  normalised frame (about 2 cm on a head that fills the unit cube).
+* ``ear_spheres = False``: the paper names eyes, nose and mouth only; the official code also
+  adds spheres at the ear centres when ear landmarks exist (turn this on to match it).
+
+The signed distance is exact (closest point on the triangles + ray-parity sign, see
+:mod:`i3dmm.surface`); colours come from the same closest-point query (barycentric vertex colours
+or bilinear texture). Samples are shuffled, so any prefix is a representative subset. Same seed
+and scan id give identical arrays: the generator is seeded from ``(seed, blake2b(scan id))``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from i3dmm import surface
+from i3dmm.contract import ALL_LANDMARKS, EYE_CORNERS, LEFT_EAR, MOUTH_CORNERS, NOSE_TIP, RIGHT_EAR
+
+KIND_UNIFORM = 0
+KIND_LANDMARK = 1
+KIND_CUBE = 2
+
+
+@dataclass(frozen=True)
+class SamplingConfig:
+    """Settings of the ``sampling`` stage (``config.yaml`` section ``sampling``)."""
+
+    #: Samples per scan (paper and official code: 500000).
+    num_samples: int = 200_000
+    #: Landmark-region surface samples per uniform surface sample (paper 3; 0 = ablation).
+    landmark_ratio: float = 3.0
+    #: Radius of the spheres around the landmark centres, model units.
+    landmark_radius: float = 0.15
+    #: Also place spheres at the ear centres (official code), where the ear is not covered.
+    ear_spheres: bool = False
+    #: Gaussian noise std of surface samples, times the bounding-box diagonal (paper 0.005).
+    noise_std: float = 0.005
+    #: Second, wider noise std, times the bounding-box diagonal (official code: 10x).
+    noise_std_wide: float = 0.02
+    #: Share of surface samples that get the wide noise (official code: half).
+    wide_fraction: float = 0.5
+    #: Share of all samples drawn uniformly in the cube (official code: 0.06).
+    cube_fraction: float = 0.06
+    #: Half edge of the cube of uniform samples, model units (the model frame's unit cube).
+    cube_half_size: float = 1.0
+    #: Rays per point for the inside/outside vote (odd; more rays guard against edge hits).
+    sign_rays: int = 3
+    #: Check that the head is watertight first (the sign is only defined for a closed mesh).
+    require_watertight: bool = True
+    #: Base seed; each scan's generator is seeded from (seed, hash of the scan id).
+    seed: int = 0
+
+    def check(self) -> None:
+        if self.num_samples < 1:
+            raise ValueError(f"sampling.num_samples must be >= 1, got {self.num_samples}")
+        if not self.landmark_ratio >= 0:
+            raise ValueError(f"sampling.landmark_ratio must be >= 0, got {self.landmark_ratio}")
+        if not self.landmark_radius > 0:
+            raise ValueError(f"sampling.landmark_radius must be > 0, got {self.landmark_radius}")
+        for name in ("noise_std", "noise_std_wide"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"sampling.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("wide_fraction", "cube_fraction"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"sampling.{name} must be in [0, 1], got {getattr(self, name)}")
+        if not self.cube_half_size > 0:
+            raise ValueError(f"sampling.cube_half_size must be > 0, got {self.cube_half_size}")
+        if self.sign_rays < 1 or self.sign_rays % 2 == 0:
+            raise ValueError(
+                f"sampling.sign_rays must be a positive odd number, got {self.sign_rays}"
+            )
+
+
+def scan_seed(seed: int, scan: str) -> np.random.SeedSequence:
+    """Seed sequence from the base ``seed`` and a stable (process-independent) hash of ``scan``."""
+    if not isinstance(scan, str) or not scan:
+        raise ValueError(f"scan must be a non-empty string, got {scan!r}")
+    digest = int.from_bytes(hashlib.blake2b(scan.encode(), digest_size=8).digest(), "little")
+    return np.random.SeedSequence([int(seed) & 0xFFFFFFFF, digest])
+
+
+def landmark_centres(landmarks: np.ndarray, ears: bool = False) -> np.ndarray:
+    """Centres of the sampling spheres from the 16 landmarks (16, 3) (NaN rows = missing).
+
+    Returns (K, 3): right eye, left eye, nose tip, mouth centre, then (``ears``) the left and
+    right ear centres (mean of the 4 ear points); centres with a missing landmark are dropped.
+    """
+    lm = np.asarray(landmarks, dtype=np.float64)
+    if lm.shape != (len(ALL_LANDMARKS), 3):
+        raise ValueError(f"landmarks must have shape ({len(ALL_LANDMARKS)}, 3), got {lm.shape}")
+    groups = [
+        list(EYE_CORNERS[:2]),
+        list(EYE_CORNERS[2:]),
+        [NOSE_TIP],
+        list(MOUTH_CORNERS),
+    ]
+    if ears:
+        groups += [list(range(16))[LEFT_EAR], list(range(16))[RIGHT_EAR]]
+    centres = [lm[g].mean(axis=0) for g in groups]
+    return np.array([c for c in centres if np.all(np.isfinite(c))]).reshape(-1, 3)
+
+
+def sample_counts(cfg: SamplingConfig) -> dict[int, int]:
+    """Number of samples of each kind: {KIND_UNIFORM, KIND_LANDMARK, KIND_CUBE: count}."""
+    n_cube = int(round(cfg.num_samples * cfg.cube_fraction))
+    n_surf = cfg.num_samples - n_cube
+    n_lm = int(round(n_surf * cfg.landmark_ratio / (1.0 + cfg.landmark_ratio)))
+    return {KIND_UNIFORM: n_surf - n_lm, KIND_LANDMARK: n_lm, KIND_CUBE: n_cube}
+
+
+def sample_in_spheres(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    centres: np.ndarray,
+    radius: float,
+    count: int,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """(count, 3) points uniform by area on the surface inside the union of spheres.
+
+    Samples the faces that can reach a sphere (centroid within radius + the face's own extent)
+    and rejects points outside every sphere, which is exactly uniform on the union.
+    """
+    vertices, faces = np.asarray(vertices, dtype=np.float64), np.asarray(faces)
+    centres = np.asarray(centres, dtype=np.float64)
+    if centres.ndim != 2 or centres.shape[1] != 3 or len(centres) == 0:
+        raise ValueError(f"centres must have shape (K, 3) with K > 0, got {centres.shape}")
+    if not radius > 0:
+        raise ValueError(f"radius must be > 0, got {radius}")
+    if count == 0:
+        return np.zeros((0, 3))
+    tri = vertices[faces]
+    centroid = tri.mean(axis=1)
+    extent = np.linalg.norm(tri - centroid[:, None], axis=2).max(axis=1)
+    near = np.linalg.norm(centroid[:, None] - centres[None], axis=2) <= radius + extent[:, None]
+    candidates = np.flatnonzero(near.any(axis=1))
+    if len(candidates) == 0:
+        raise ValueError(f"no surface within radius {radius} of the landmark centres")
+    r2 = radius**2
+    out: list[np.ndarray] = []
+    have = 0
+    batch = min(count, 4096)  # a pilot batch measures the acceptance rate
+    for _ in range(100):
+        pts, _, _ = surface.sample_on_faces(vertices, faces, batch, rng, candidates)
+        inside = np.zeros(len(pts), dtype=bool)
+        for c in centres:
+            d = pts - c
+            inside |= np.einsum("ij,ij->i", d, d) <= r2
+        keep = pts[inside]
+        out.append(keep)
+        have += len(keep)
+        if have >= count:
+            return np.concatenate(out)[:count]
+        rate = max(len(keep) / batch, 1e-3)
+        batch = int(min((count - have) / rate * 1.05 + 256, 20 * count + 1024))
+    raise ValueError(f"too little surface within radius {radius} of the landmark centres")
+
+
+def generate_samples(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    landmarks: np.ndarray,
+    cfg: SamplingConfig,
+    rng: np.random.Generator,
+    colors: dict[str, np.ndarray],
+    nthreads: int = 0,
+) -> dict[str, np.ndarray]:
+    """Samples of one closed mesh in the model frame.
+
+    Args:
+        vertices: (V, 3) model frame; faces: (F, 3) of a watertight, oriented mesh.
+        landmarks: (16, 3) model frame, NaN rows for covered ears.
+        cfg: the stage config; rng: the scan's generator.
+        colors: keyword arguments of :func:`i3dmm.surface.surface_colors` (``vertex_colors``
+            or ``tex_coords`` + ``texture``), see :func:`i3dmm.surface.mesh_color_source`.
+        nthreads: open3d threads (0 = all cores).
+
+    Returns:
+        ``points`` (N, 3), ``sdf`` (N,), ``rgb`` (N, 3) in [0, 1], ``landmarks`` (16, 3), all
+        float32, and ``kind`` (N,) uint8 (0 uniform surface, 1 landmark region, 2 cube).
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    counts = sample_counts(cfg)
+    diag = float(np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0)))
+    uniform, _, _ = surface.sample_on_faces(vertices, faces, counts[KIND_UNIFORM], rng)
+    if counts[KIND_LANDMARK] > 0:
+        centres = landmark_centres(landmarks, ears=cfg.ear_spheres)
+        if len(centres) == 0:
+            raise ValueError("landmarks: no landmark centre is finite")
+        near_lm = sample_in_spheres(
+            vertices, faces, centres, cfg.landmark_radius, counts[KIND_LANDMARK], rng
+        )
+    else:
+        near_lm = np.zeros((0, 3))
+    on_surface = np.concatenate([uniform, near_lm])
+    n_surf = len(on_surface)
+    wide = np.zeros(n_surf, dtype=bool)
+    wide[rng.permutation(n_surf)[: int(round(n_surf * cfg.wide_fraction))]] = True
+    sigma = np.where(wide, cfg.noise_std_wide, cfg.noise_std) * diag
+    noisy = on_surface + rng.standard_normal((n_surf, 3)) * sigma[:, None]
+    h = cfg.cube_half_size
+    cube = rng.uniform(-h, h, size=(counts[KIND_CUBE], 3))
+    points = np.concatenate([noisy, cube])
+    kind = np.repeat(
+        np.array([KIND_UNIFORM, KIND_LANDMARK, KIND_CUBE], dtype=np.uint8),
+        [counts[KIND_UNIFORM], counts[KIND_LANDMARK], counts[KIND_CUBE]],
+    )
+    order = rng.permutation(len(points))
+    points, kind = points[order], kind[order]
+
+    query = surface.query_surface(vertices, faces, points, cfg.sign_rays, nthreads)
+    rgb = surface.surface_colors(faces, query.face_ids, query.uv, **colors)
+    return {
+        "points": points.astype(np.float32),
+        "sdf": query.sdf.astype(np.float32),
+        "rgb": rgb.astype(np.float32),
+        "landmarks": np.asarray(landmarks, dtype=np.float32),
+        "kind": kind,
+    }
+
+
+def sample_scan(
+    mesh, landmarks: np.ndarray, cfg: SamplingConfig, scan: str, nthreads: int = 0
+) -> dict[str, np.ndarray]:
+    """Samples of one preprocessed head (``trimesh.Trimesh``, model frame), see
+    :func:`generate_samples`. Raises :class:`~i3dmm.contract.ScanError` for an open mesh or
+    unusable landmarks."""
+    from i3dmm.contract import ScanError
+
+    lm = np.asarray(landmarks, dtype=np.float64)
+    if lm.shape != (len(ALL_LANDMARKS), 3):
+        raise ScanError(scan, f"landmarks must have shape (16, 3), got {lm.shape}")
+    if cfg.require_watertight and not _is_closed(mesh):
+        raise ScanError(scan, "head mesh is not watertight: the signed distance is undefined")
+    rng = np.random.default_rng(scan_seed(cfg.seed, scan))
+    try:
+        return generate_samples(
+            np.asarray(mesh.vertices),
+            np.asarray(mesh.faces),
+            lm,
+            cfg,
+            rng,
+            surface.mesh_color_source(mesh),
+            nthreads=nthreads,
+        )
+    except ValueError as exc:
+        raise ScanError(scan, str(exc)) from exc
+
+
+def _is_closed(mesh) -> bool:
+    """Every edge shared by exactly two faces, after merging coincident vertices (UV seams)."""
+    import trimesh
+
+    _, inverse = np.unique(np.round(np.asarray(mesh.vertices), 9), axis=0, return_inverse=True)
+    faces = inverse.reshape(-1)[np.asarray(mesh.faces)]
+    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    groups = trimesh.grouping.group_rows(edges, require_count=2)
+    return len(groups) * 2 == len(edges)
+
+
+def read_model_landmarks(data: dict) -> np.ndarray:
+    """The ``landmarks`` of a ``results/preprocessed/{scan}/landmarks.json`` dict as (16, 3),
+    NaN where a row (or value) is null."""
+    rows = data.get("landmarks") if isinstance(data, dict) else None
+    if not isinstance(rows, list):
+        raise ValueError("landmarks JSON has no 'landmarks' list")
+    return np.array([[np.nan] * 3 if r is None else r for r in rows], dtype=float)
+
+
+def run_sample(scan: str, head_path, landmarks_path, cfg: SamplingConfig, out, nthreads: int = 0):
+    """Read a preprocessed head and its landmarks, sample, write ``out`` (npz); returns a
+    summary dict (counts per kind, inside share, seconds, samples/s) for the log."""
+    import logging
+    import time
+
+    from i3dmm import io
+    from i3dmm.contract import ScanError
+
+    log = logging.getLogger("i3dmm.sampling")
+    mesh = io.load_mesh(head_path, scan)
+    try:
+        landmarks = read_model_landmarks(io.read_json(landmarks_path))
+    except (ValueError, TypeError) as exc:
+        raise ScanError(scan, f"landmarks file {str(landmarks_path)!r}: {exc}") from exc
+    t0 = time.perf_counter()
+    samples = sample_scan(mesh, landmarks, cfg, scan, nthreads=nthreads)
+    seconds = time.perf_counter() - t0
+    io.write_npz(out, **samples)
+    counts = np.bincount(samples["kind"], minlength=3)
+    summary = {
+        "scan": scan,
+        "faces": len(mesh.faces),
+        "uniform": int(counts[KIND_UNIFORM]),
+        "landmark": int(counts[KIND_LANDMARK]),
+        "cube": int(counts[KIND_CUBE]),
+        "inside_share": float(np.mean(samples["sdf"] < 0)),
+        "seconds": seconds,
+        "samples_per_s": len(samples["sdf"]) / seconds,
+    }
+    log.info("%s", summary)
+    return summary

@@ -1,0 +1,298 @@
+"""Surface queries on triangle meshes: area sampling, exact signed distance, closest-point colour.
+
+All functions take plain arrays: ``vertices`` (V, 3) float, ``faces`` (F, 3) int. Barycentric
+coordinates follow open3d's ``primitive_uvs`` convention: a point on face ``f`` with
+coordinates ``(u, v)`` is ``(1 - u - v) * V[f0] + u * V[f1] + v * V[f2]``.
+
+The signed distance is exact for a closed (watertight) mesh: the unsigned distance is the
+distance to the closest point on the triangles (open3d ``RaycastingScene``, an Embree BVH), and
+the sign comes from ray-parity occupancy (an odd number of rays, majority vote), which is the
+same computation as ``RaycastingScene.compute_signed_distance`` but shares the closest-point
+query with the colour look-up instead of running it twice. Negative inside, as in DeepSDF.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def _check_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    vertices = np.asarray(vertices)
+    faces = np.asarray(faces)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
+        raise ValueError(f"vertices must have shape (V, 3) with V > 0, got {vertices.shape}")
+    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
+        raise ValueError(f"faces must have shape (F, 3) with F > 0, got {faces.shape}")
+    if not np.issubdtype(faces.dtype, np.integer):
+        raise ValueError(f"faces must be integer indices, got dtype {faces.dtype}")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise ValueError(f"faces index vertices outside [0, {len(vertices)})")
+    if not np.all(np.isfinite(vertices)):
+        raise ValueError("vertices must be finite")
+    return vertices, faces
+
+
+def _check_points(points: np.ndarray, name: str = "points") -> np.ndarray:
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (N, 3), got {points.shape}")
+    if not np.all(np.isfinite(points)):
+        raise ValueError(f"{name} must be finite")
+    return points
+
+
+def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Triangle areas, (F,) float64."""
+    vertices, faces = _check_mesh(vertices, faces)
+    v = vertices.astype(np.float64)
+    e1 = v[faces[:, 1]] - v[faces[:, 0]]
+    e2 = v[faces[:, 2]] - v[faces[:, 0]]
+    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+
+
+def sample_on_faces(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    count: int,
+    rng: np.random.Generator,
+    candidates: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points uniformly distributed by area on the mesh (or on the faces ``candidates``).
+
+    Args:
+        vertices: (V, 3); faces: (F, 3).
+        count: number of points (>= 0).
+        rng: numpy generator (the only source of randomness).
+        candidates: optional (C,) face indices to restrict the sampling to.
+
+    Returns:
+        points (count, 3) float64, face ids (count,) int64, barycentric (count, 2) float64 in
+        open3d's ``(u, v)`` convention.
+    """
+    vertices, faces = _check_mesh(vertices, faces)
+    if not isinstance(count, int | np.integer) or count < 0:
+        raise ValueError(f"count must be a non-negative integer, got {count!r}")
+    ids = np.arange(len(faces)) if candidates is None else np.asarray(candidates, dtype=np.int64)
+    if ids.ndim != 1 or len(ids) == 0:
+        raise ValueError("candidates must be a non-empty (C,) array of face indices")
+    area = face_areas(vertices, faces[ids])
+    total = area.sum()
+    if not total > 0:
+        raise ValueError("faces to sample from have zero total area")
+    cdf = np.cumsum(area)
+    pick = np.searchsorted(cdf, rng.random(count) * total, side="right")
+    face_ids = ids[np.minimum(pick, len(ids) - 1)]
+    # Uniform on a triangle: fold the unit square onto the lower triangle.
+    uv = rng.random((count, 2))
+    flip = uv.sum(axis=1) > 1.0
+    uv[flip] = 1.0 - uv[flip]
+    return barycentric_points(vertices, faces, face_ids, uv), face_ids, uv
+
+
+def barycentric_points(
+    vertices: np.ndarray, faces: np.ndarray, face_ids: np.ndarray, uv: np.ndarray
+) -> np.ndarray:
+    """(N, 3) points at barycentric ``uv`` (N, 2) on faces ``face_ids`` (N,)."""
+    return interpolate_on_faces(np.asarray(vertices, dtype=np.float64), faces, face_ids, uv)
+
+
+def interpolate_on_faces(
+    values: np.ndarray, faces: np.ndarray, face_ids: np.ndarray, uv: np.ndarray
+) -> np.ndarray:
+    """Interpolate per-vertex ``values`` (V, C) at barycentric ``uv`` (N, 2) of ``face_ids``.
+
+    Returns (N, C) in the dtype of ``values`` promoted with float32.
+    """
+    values = np.asarray(values)
+    faces = np.asarray(faces)
+    face_ids = np.asarray(face_ids)
+    uv = np.asarray(uv)
+    if values.ndim != 2:
+        raise ValueError(f"values must have shape (V, C), got {values.shape}")
+    if uv.ndim != 2 or uv.shape[1] != 2 or len(uv) != len(face_ids):
+        raise ValueError(f"uv must have shape (N, 2) matching face_ids, got {uv.shape}")
+    dtype = np.promote_types(values.dtype, np.float32)
+    tri = faces[face_ids]
+    u = uv[:, :1].astype(dtype)
+    v = uv[:, 1:2].astype(dtype)
+    vals = values.astype(dtype, copy=False)
+    return (1 - u - v) * vals[tri[:, 0]] + u * vals[tri[:, 1]] + v * vals[tri[:, 2]]
+
+
+def bilinear_sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear texture look-up.
+
+    Args:
+        image: (H, W, C) uint8 or float texture; row 0 is the top of the image.
+        uv: (N, 2) texture coordinates, OBJ convention (u right, v up, [0, 1]); values outside
+            are clamped to the border (no wrapping).
+
+    Returns:
+        (N, C) float32, uint8 images scaled to [0, 1].
+    """
+    image = np.asarray(image)
+    uv = np.asarray(uv, dtype=np.float64)
+    if image.ndim != 3 or image.shape[0] < 1 or image.shape[1] < 1:
+        raise ValueError(f"image must have shape (H, W, C), got {image.shape}")
+    if uv.ndim != 2 or uv.shape[1] != 2:
+        raise ValueError(f"uv must have shape (N, 2), got {uv.shape}")
+    h, w = image.shape[:2]
+    img = image.astype(np.float32) / 255.0 if image.dtype == np.uint8 else image.astype(np.float32)
+    # Pixel centres sit at (i + 0.5) / W; texel coordinates relative to them.
+    x = np.clip(uv[:, 0], 0.0, 1.0) * w - 0.5
+    y = (1.0 - np.clip(uv[:, 1], 0.0, 1.0)) * h - 0.5
+    x0 = np.floor(x)
+    y0 = np.floor(y)
+    fx = (x - x0)[:, None].astype(np.float32)
+    fy = (y - y0)[:, None].astype(np.float32)
+    x0i = np.clip(x0.astype(np.int64), 0, w - 1)
+    x1i = np.clip(x0.astype(np.int64) + 1, 0, w - 1)
+    y0i = np.clip(y0.astype(np.int64), 0, h - 1)
+    y1i = np.clip(y0.astype(np.int64) + 1, 0, h - 1)
+    top = img[y0i, x0i] * (1 - fx) + img[y0i, x1i] * fx
+    bottom = img[y1i, x0i] * (1 - fx) + img[y1i, x1i] * fx
+    return top * (1 - fy) + bottom * fy
+
+
+@dataclass(frozen=True)
+class SurfaceQuery:
+    """Result of :func:`query_surface` for N points.
+
+    ``sdf`` (N,) float32 (negative inside), ``closest`` (N, 3) float32 closest surface points,
+    ``face_ids`` (N,) int64 and ``uv`` (N, 2) float32 barycentric coordinates of them.
+    """
+
+    sdf: np.ndarray
+    closest: np.ndarray
+    face_ids: np.ndarray
+    uv: np.ndarray
+
+
+def _scene(vertices: np.ndarray, faces: np.ndarray):
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)),
+        o3d.core.Tensor(np.ascontiguousarray(faces, dtype=np.uint32)),
+    )
+    return scene
+
+
+def _spread_bits(x: np.ndarray) -> np.ndarray:
+    """Insert two zero bits between the low 10 bits of uint32 ``x`` (Morton code helper)."""
+    x = x & np.uint32(0x3FF)
+    x = (x | (x << np.uint32(16))) & np.uint32(0x030000FF)
+    x = (x | (x << np.uint32(8))) & np.uint32(0x0300F00F)
+    x = (x | (x << np.uint32(4))) & np.uint32(0x030C30C3)
+    return (x | (x << np.uint32(2))) & np.uint32(0x09249249)
+
+
+def morton_order(points: np.ndarray) -> np.ndarray:
+    """Permutation (N,) that sorts ``points`` (N, 3) along a 30-bit Morton (Z-order) curve.
+
+    Spatially coherent queries traverse the BVH with far fewer cache misses.
+    """
+    points = _check_points(points)
+    lo = points.min(axis=0)
+    span = np.maximum(points.max(axis=0) - lo, 1e-12)
+    grid = ((points - lo) * (1023.0 / span)).astype(np.uint32)
+    code = (
+        _spread_bits(grid[:, 0])
+        | (_spread_bits(grid[:, 1]) << np.uint32(1))
+        | (_spread_bits(grid[:, 2]) << np.uint32(2))
+    )
+    return np.argsort(code, kind="stable")
+
+
+def query_surface(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    points: np.ndarray,
+    sign_rays: int = 3,
+    nthreads: int = 0,
+) -> SurfaceQuery:
+    """Exact signed distance and closest point of ``points`` (N, 3) to a closed mesh.
+
+    ``sign_rays`` (odd) rays per point vote on inside/outside (ray parity); ``nthreads`` 0 lets
+    open3d use all cores. Computation is in float32 (open3d's only query type).
+    """
+    import open3d as o3d
+
+    vertices, faces = _check_mesh(vertices, faces)
+    points = _check_points(points)
+    if not isinstance(sign_rays, int) or sign_rays < 1 or sign_rays % 2 == 0:
+        raise ValueError(f"sign_rays must be a positive odd integer, got {sign_rays!r}")
+    if not isinstance(nthreads, int) or nthreads < 0:
+        raise ValueError(f"nthreads must be a non-negative integer, got {nthreads!r}")
+    scene = _scene(vertices, faces)
+    order = morton_order(points) if len(points) > 1 else np.arange(len(points))
+    q32 = np.ascontiguousarray(points[order], dtype=np.float32)
+    q = o3d.core.Tensor(q32)
+    res = scene.compute_closest_points(q, nthreads=nthreads)
+    closest = res["points"].numpy()
+    occupied = scene.compute_occupancy(q, nthreads=nthreads, nsamples=sign_rays).numpy()
+    dist = np.linalg.norm(q32 - closest, axis=1)
+    inv = np.empty_like(order)
+    inv[order] = np.arange(len(order))
+    return SurfaceQuery(
+        sdf=np.where(occupied > 0.5, -dist, dist).astype(np.float32)[inv],
+        closest=closest[inv],
+        face_ids=res["primitive_ids"].numpy().astype(np.int64)[inv],
+        uv=res["primitive_uvs"].numpy()[inv],
+    )
+
+
+def surface_colors(
+    faces: np.ndarray,
+    face_ids: np.ndarray,
+    uv: np.ndarray,
+    vertex_colors: np.ndarray | None = None,
+    tex_coords: np.ndarray | None = None,
+    texture: np.ndarray | None = None,
+) -> np.ndarray:
+    """RGB in [0, 1] of surface points given by ``face_ids`` (N,) and barycentric ``uv`` (N, 2).
+
+    Either ``vertex_colors`` (V, 3|4), uint8 or float in [0, 1], interpolated barycentrically;
+    or ``tex_coords`` (V, 2) per-vertex texture coordinates plus ``texture`` (H, W, 3|4),
+    interpolated to the point and then looked up bilinearly. Returns (N, 3) float32.
+    """
+    faces = np.asarray(faces)
+    if texture is not None or tex_coords is not None:
+        if texture is None or tex_coords is None:
+            raise ValueError("tex_coords and texture must be given together")
+        st = interpolate_on_faces(np.asarray(tex_coords, dtype=np.float64), faces, face_ids, uv)
+        rgb = bilinear_sample(np.asarray(texture)[..., :3], st)
+    elif vertex_colors is not None:
+        cols = np.asarray(vertex_colors)
+        if cols.ndim != 2 or cols.shape[1] not in (3, 4):
+            raise ValueError(f"vertex_colors must have shape (V, 3|4), got {cols.shape}")
+        cols = cols[:, :3].astype(np.float32) / 255.0 if cols.dtype == np.uint8 else cols[:, :3]
+        rgb = interpolate_on_faces(cols.astype(np.float32), faces, face_ids, uv)
+    else:
+        raise ValueError("give vertex_colors or tex_coords + texture")
+    return np.clip(rgb, 0.0, 1.0).astype(np.float32)
+
+
+def mesh_color_source(mesh) -> dict[str, np.ndarray]:
+    """The colour arrays of a ``trimesh.Trimesh`` as keyword arguments of :func:`surface_colors`.
+
+    Textured meshes give ``tex_coords`` + ``texture``; others their vertex colours (trimesh
+    fills uncoloured meshes with its default grey).
+    """
+    visual = mesh.visual
+    if getattr(visual, "kind", None) == "texture" and getattr(visual, "uv", None) is not None:
+        material = visual.material
+        image = getattr(material, "image", None)
+        if image is None:
+            image = getattr(material, "baseColorTexture", None)
+        if image is not None:
+            return {
+                "tex_coords": np.asarray(visual.uv, dtype=np.float64),
+                "texture": np.asarray(image.convert("RGB")),
+            }
+    if hasattr(visual, "to_color"):  # texture visuals without an image
+        visual = visual.to_color()
+    return {"vertex_colors": np.asarray(visual.vertex_colors)}

@@ -1,0 +1,207 @@
+"""The reconstruction table: per-scan metric rows -> CSV and a Markdown table like Table 1.
+
+Rows have the columns :data:`COLUMNS`; ``method`` is one of :data:`METHODS` (the fit and the
+baselines), ``region`` ``full`` or ``face``. The Markdown holds the per-method means laid out
+like the paper's Table 1 (full head, then face; metrics as rows; best per region in bold),
+then the full-head Chamfer of every test scan per method.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+
+import numpy as np
+import pandas as pd
+
+COLUMNS: tuple[str, ...] = (
+    "scan",
+    "method",
+    "region",
+    "chamfer_mm",
+    "fscore",
+    "fscore_1mm",
+    "fscore_2_5mm",
+    "colour",
+)
+#: Methods in table order, with their display names.
+METHODS: dict[str, str] = {
+    "i3dmm": "Ours (i3DMM fit)",
+    "mean": "Mean shape",
+    "nearest": "Nearest train scan",
+    "pca": "PCA + ICP",
+}
+REGIONS: dict[str, str] = {"full": "Full Head", "face": "Face"}
+#: Metric rows of the Markdown table: column, label, lower is better.
+METRICS: tuple[tuple[str, str, bool], ...] = (
+    ("chamfer_mm", "Chamfer (mm) ↓", True),
+    ("fscore", "F-score @0.01 ↑", False),
+    ("fscore_1mm", "F-score @1 mm ↑", False),
+    ("fscore_2_5mm", "F-score @2.5 mm ↑", False),
+    ("colour", "Colour ↓", True),
+)
+
+
+def metric_rows(scan: str, method: str, rows: Iterable[Mapping]) -> pd.DataFrame:
+    """Per-region metric dicts (from :func:`i3dmm.metrics.mesh_metrics`) -> rows of COLUMNS."""
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
+    df = pd.DataFrame([{"scan": scan, "method": method, **dict(r)} for r in rows])
+    missing = [c for c in COLUMNS if c not in df.columns]
+    if missing:
+        raise ValueError(f"rows lack columns {missing}")
+    return df[list(COLUMNS)]
+
+
+def collect(tables: Iterable[pd.DataFrame]) -> pd.DataFrame:
+    """Concatenate per-scan tables; sort by scan, method order, region order."""
+    tables = list(tables)
+    if not tables:
+        raise ValueError("tables must hold at least one table")
+    df = pd.concat(tables, ignore_index=True)
+    if list(df.columns) != list(COLUMNS):
+        raise ValueError(f"tables must have exactly the columns {COLUMNS}, got {list(df.columns)}")
+    bad = sorted(set(df["method"]) - set(METHODS)) + sorted(set(df["region"]) - set(REGIONS))
+    if bad:
+        raise ValueError(f"unknown methods/regions {bad}")
+    dup = df.duplicated(["scan", "method", "region"])
+    if dup.any():
+        raise ValueError(f"duplicate rows for {df.loc[dup, ['scan', 'method']].values.tolist()}")
+    order_m = {m: i for i, m in enumerate(METHODS)}
+    order_r = {r: i for i, r in enumerate(REGIONS)}
+    key = df.assign(_m=df["method"].map(order_m), _r=df["region"].map(order_r))
+    return key.sort_values(["scan", "_m", "_r"]).drop(columns=["_m", "_r"]).reset_index(drop=True)
+
+
+def summary(df: pd.DataFrame) -> pd.DataFrame:
+    """Per (region, method) means of the metric columns (NaN colour stays NaN)."""
+    cols = [c for c, _, _ in METRICS]
+    return df.groupby(["region", "method"], sort=False)[cols].mean(numeric_only=True)
+
+
+def _fmt(value: float, bold: bool) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "--"
+    text = f"{value:.3f}" if abs(value) < 10 else f"{value:.2f}"
+    return f"**{text}**" if bold else text
+
+
+def _grids(df: pd.DataFrame) -> tuple[list[list[str]], list[list[str]]]:
+    """Cell text of the means table (two header rows) and of the per-scan Chamfer table."""
+    means = summary(df)
+    present = [m for m in METHODS if m in set(df["method"])]
+    regions = [r for r in REGIONS if r in set(df["region"])]
+    table = [
+        ["Region"] + [REGIONS[r] for r in regions for _ in present],
+        ["Metric"] + [METHODS[m] for _ in regions for m in present],
+    ]
+    for col, label, lower in METRICS:
+        cells = [label]
+        for r in regions:
+            vals = {
+                m: means.loc[(r, m), col] if (r, m) in means.index else math.nan for m in present
+            }
+            finite = {m: v for m, v in vals.items() if not math.isnan(v)}
+            best = (min if lower else max)(finite.values()) if finite else None
+            cells += [_fmt(vals[m], best is not None and vals[m] == best) for m in present]
+        table.append(cells)
+    scans = [["Scan"] + [METHODS[m] for m in present]]
+    full = df[df["region"] == "full"].pivot(index="scan", columns="method", values="chamfer_mm")
+    for scan, row in full.iterrows():
+        vals = {m: row.get(m, math.nan) for m in present}
+        finite = [v for v in vals.values() if not math.isnan(v)]
+        best = min(finite) if finite else None
+        scans.append([str(scan)] + [_fmt(vals[m], vals[m] == best) for m in present])
+    return table, scans
+
+
+def _note(df: pd.DataFrame) -> str:
+    return (
+        f"Means over {df['scan'].nunique()} test scan(s). F-score x100; the first threshold is "
+        "0.01 normalised (model) units. Colour: mean RGB distance in [0, 1], both directions."
+    )
+
+
+def markdown(df: pd.DataFrame) -> str:
+    """The table of per-method means (paper Table 1 layout) and per-scan full-head Chamfer."""
+    table, scans = _grids(df)
+
+    def md(rows, n_header):
+        out = ["| " + " | ".join(r) + " |" for r in rows[:n_header]]
+        out.append("|" + "---|" * len(rows[0]))
+        return out + ["| " + " | ".join(r) + " |" for r in rows[n_header:]]
+
+    lines = md(table, 2) + ["", _note(df), "", "Full-head Chamfer (mm) per test scan:", ""]
+    return "\n".join(lines + md(scans, 1)) + "\n"
+
+
+def html(df: pd.DataFrame) -> str:
+    """The same two tables as :func:`markdown` as a standalone HTML page (for the report)."""
+    import html as h
+
+    table, scans = _grids(df)
+
+    def cell(text, tag):
+        bold = text.startswith("**")
+        text = h.escape(text.strip("*"))
+        return f"<{tag}>{'<b>' + text + '</b>' if bold else text}</{tag}>"
+
+    def rows_html(rows, n_header):
+        out = []
+        for i, r in enumerate(rows):
+            tag = "th" if i < n_header else "td"
+            if i == 0 and n_header == 2:  # region header: one cell per region
+                groups = [(r[0], 1)]
+                for name in r[1:]:
+                    if groups[-1][0] == name:
+                        groups[-1] = (name, groups[-1][1] + 1)
+                    else:
+                        groups.append((name, 1))
+                out.append(
+                    "<tr>"
+                    + "".join(f'<th colspan="{n}">{h.escape(g)}</th>' for g, n in groups)
+                    + "</tr>"
+                )
+                continue
+            out.append("<tr>" + "".join(cell(c, tag) for c in r) + "</tr>")
+        return "<table>" + "".join(out) + "</table>"
+
+    style = (
+        "<style>body{font-family:sans-serif}table{border-collapse:collapse;margin:1em 0}"
+        "td,th{border:1px solid #999;padding:4px 8px;text-align:right}</style>"
+    )
+    return (
+        f"<!DOCTYPE html><html><head><meta charset='utf-8'>{style}</head><body>"
+        f"<h3>Reconstruction (Table 1 layout)</h3>{rows_html(table, 2)}<p>{h.escape(_note(df))}</p>"
+        f"<h3>Full-head Chamfer (mm) per test scan</h3>{rows_html(scans, 1)}</body></html>\n"
+    )
+
+
+def fit_beats(df: pd.DataFrame, others: Iterable[str] = ("mean", "nearest")) -> pd.Series:
+    """Per scan: does the i3DMM fit have a lower full-head Chamfer than every one of ``others``?"""
+    full = df[df["region"] == "full"].pivot(index="scan", columns="method", values="chamfer_mm")
+    others = [m for m in others if m in full.columns]
+    if "i3dmm" not in full.columns or not others:
+        raise ValueError("df needs i3dmm rows and at least one of the other methods")
+    return (full[others].gt(full["i3dmm"], axis=0)).all(axis=1)
+
+
+def comparison_image(meshes: list[tuple[str, object]], size: int = 256) -> np.ndarray:
+    """Front and side renders of model-frame meshes side by side, labelled.
+
+    ``meshes`` a list of ``(label, trimesh.Trimesh)`` (y up, face towards +z). Returns an
+    (H, W, 3) uint8 image: one column per mesh, front view on top, side view below.
+    """
+    from i3dmm.render import look_at_camera, put_label, render_mesh, tile_images
+
+    if not meshes:
+        raise ValueError("meshes must not be empty")
+    up = np.array([0.0, 1.0, 0.0])
+    views = [np.array([0.0, 0.0, 3.2]), np.array([3.2, 0.0, 0.0])]
+    tiles = []
+    for eye in views:
+        cam = look_at_camera(eye, np.zeros(3), up, 40.0, size, size)
+        for label, mesh in meshes:
+            img = render_mesh(mesh, cam, size, size).image()
+            tiles.append(put_label(img, label) if eye is views[0] else img)
+    return tile_images(tiles, cols=len(meshes))

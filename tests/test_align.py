@@ -1,0 +1,155 @@
+"""Alignment: Procrustes, synchronisation, canonical gauge, tolerance snapping, scale."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from i3dmm.align import (
+    AlignConfig,
+    align_faces,
+    apply,
+    canonical_gauge,
+    chain_to_reference,
+    dataset_scale,
+    keep_previous,
+    procrustes,
+    relative_error,
+    rigid,
+    synchronise,
+    transform_change,
+)
+
+# A plausible face (mm): x = subject's left, y up, z forward.
+FACE = np.array(
+    [
+        [-45.0, 0.0, 0.0],
+        [-15.0, 0.0, 5.0],
+        [15.0, 0.0, 5.0],
+        [45.0, 0.0, 0.0],
+        [0.0, -40.0, 30.0],
+        [-25.0, -70.0, 12.0],
+        [25.0, -70.0, 12.0],
+        [0.0, -110.0, 8.0],
+    ]
+)
+
+
+def random_poses(n, seed):
+    rng = np.random.default_rng(seed)
+    rots = Rotation.random(n, random_state=seed).as_matrix()
+    return [rigid(rots[i], rng.normal(0.0, 100.0, 3)) for i in range(n)]
+
+
+def test_procrustes_recovers_known_transform():
+    T = random_poses(1, 1)[0]
+    est = procrustes(FACE, apply(T, FACE))
+    np.testing.assert_allclose(est, T, atol=1e-9)
+
+
+def test_procrustes_rejects_bad_shapes():
+    with pytest.raises(ValueError, match="src and dst"):
+        procrustes(FACE[:2], FACE[:2])
+
+
+def test_synchronise_is_exact_without_noise_and_cycle_consistent():
+    poses = random_poses(6, 2)  # canonical -> scan frame
+    faces = np.stack([apply(T, FACE) for T in poses])
+    al = align_faces(faces, AlignConfig(origin_offset_mm=(0.0, 0.0, 0.0)))
+    for i in range(6):
+        for j in range(6):
+            deg, mm = relative_error(al.transforms[i], al.transforms[j],
+                                     np.linalg.inv(poses[i]), np.linalg.inv(poses[j]))
+            assert deg < 1e-4 and mm < 1e-6
+    assert al.residual_mm.max() < 1e-9
+
+
+def test_gauge_is_the_documented_canonical_frame():
+    # Scans of FACE in random poses end up with FACE's own axes: x left, y up, z forward,
+    # origin at the landmark centroid plus the offset.
+    poses = random_poses(4, 3)
+    faces = np.stack([apply(T, FACE) for T in poses])
+    al = align_faces(faces, AlignConfig(origin_offset_mm=(0.0, 0.0, -80.0)))
+    expected = FACE - FACE.mean(axis=0) - np.array([0.0, 0.0, -80.0])
+    # FACE's eye line is along x and its eye->mouth direction has a z part; compare axes only
+    G = canonical_gauge(FACE, (0.0, 0.0, -80.0))
+    np.testing.assert_allclose(al.mean_face, apply(G, FACE), atol=1e-9)
+    assert np.allclose(G[0, :3], [1.0, 0.0, 0.0])  # x = subject's left
+    assert apply(G, FACE)[4, 2] > apply(G, FACE)[:4, 2].mean()  # nose in front (z)
+    assert apply(G, FACE)[:4, 1].mean() > apply(G, FACE)[7, 1]  # eyes above chin (y)
+    np.testing.assert_allclose(apply(G, FACE).mean(axis=0), [0.0, 0.0, 80.0], atol=1e-9)
+    assert expected.shape == (8, 3)
+
+
+def test_gauge_rejects_mirrored_face():
+    mirrored = FACE * np.array([1.0, 1.0, -1.0])
+    with pytest.raises(ValueError, match="mirrored"):
+        canonical_gauge(mirrored)
+
+
+def test_gauge_does_not_flip_when_scans_are_added():
+    rng = np.random.default_rng(4)
+    poses = random_poses(12, 4)
+    faces = np.stack([apply(T, FACE + rng.normal(0, 1.0, FACE.shape)) for T in poses])
+    cfg = AlignConfig()
+    first = align_faces(faces[:6], cfg)
+    more = align_faces(faces, cfg)
+    for i in range(6):
+        disp, deg = transform_change(first.transforms[i], more.transforms[i], faces[i])
+        assert deg < 1.0 and disp < 2.0  # moves only by the mean face's change
+
+
+def test_sync_beats_chaining_with_noisy_pairwise_estimates():
+    # Every pairwise problem sees its own landmark noise (as re-annotation would give);
+    # chaining to one reference uses n-1 of them, synchronisation all n(n-1)/2.
+    rng = np.random.default_rng(5)
+    n = 10
+    poses = random_poses(n, 5)
+    faces = np.stack([apply(T, FACE) for T in poses])
+    T = np.tile(np.eye(4), (n, n, 1, 1))
+    for i in range(n):
+        for j in range(n):
+            if i != j:
+                noisy_j = faces[j] + rng.normal(0, 2.0, FACE.shape)
+                noisy_i = faces[i] + rng.normal(0, 2.0, FACE.shape)
+                T[i, j] = procrustes(noisy_j, noisy_i)
+    truth = [np.linalg.inv(P) for P in poses]
+
+    def mean_error(A):
+        errs = [relative_error(A[i], A[j], truth[i], truth[j])
+                for i in range(n) for j in range(i + 1, n)]
+        return np.mean(errs, axis=0)
+
+    sync = mean_error(synchronise(T))
+    chain = mean_error(chain_to_reference(T, 0))
+    assert sync[0] < 0.6 * chain[0] and sync[1] < 0.6 * chain[1]
+
+
+def test_keep_previous_within_tolerance():
+    cfg = AlignConfig(tol_mm=0.05, tol_deg=0.01)
+    T = random_poses(1, 6)[0]
+    old = {"scan": "a", "matrix": T.tolist(), "mm_per_unit": 150.0}
+    tiny = rigid(Rotation.from_euler("x", 0.001, degrees=True).as_matrix(), [0.01, 0, 0]) @ T
+    big = rigid(np.eye(3), [0.2, 0, 0]) @ T
+    rec, kept = keep_previous(old, dict(old, matrix=tiny.tolist()), FACE, cfg)
+    assert kept and rec is old
+    rec, kept = keep_previous(old, dict(old, matrix=big.tolist()), FACE, cfg)
+    assert not kept and rec["matrix"] == big.tolist()
+    rec, kept = keep_previous(old, dict(old, mm_per_unit=160.0), FACE, cfg)
+    assert not kept
+
+
+def test_transform_change_known_values():
+    R = Rotation.from_euler("z", 2.0, degrees=True).as_matrix()
+    disp, deg = transform_change(np.eye(4), rigid(R, [0.0, 0.0, 3.0]), np.zeros((1, 3)))
+    assert math.isclose(deg, 2.0, rel_tol=1e-9) and math.isclose(disp, 3.0, rel_tol=1e-9)
+
+
+def test_dataset_scale_rounds_up_to_step_and_honours_fixed_value():
+    cfg = AlignConfig(cube_margin=0.05, scale_step_mm=10.0)
+    assert dataset_scale(140.0, cfg) == 150.0  # 140 / 0.95 = 147.4 -> 150
+    assert dataset_scale(142.6, cfg) == 160.0  # 150.1 -> 160
+    assert dataset_scale(300.0, AlignConfig(mm_per_unit=123.0)) == 123.0
+    with pytest.raises(ValueError, match="max_abs_mm"):
+        dataset_scale(0.0, cfg)

@@ -1,0 +1,290 @@
+"""Applications: correspondences, their evaluation, annotation transfer, editing, sampling."""
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from i3dmm import correspond as cr
+from i3dmm.apps import (
+    AppsConfig,
+    completion_start,
+    correspondence_evaluation,
+    edit_fit,
+    face_only,
+    hairstyle_regularizer,
+    landmark_errors,
+    nan_rows,
+)
+from i3dmm.config import from_mapping
+from i3dmm.edit import (
+    Edit,
+    LatentSpace,
+    apply_edit,
+    latent_pca,
+    parse_edit,
+    pc_coefficients,
+    sample_codes,
+    set_component,
+)
+from i3dmm.extract import ExtractConfig, extract_model_mesh
+from i3dmm.model import I3DMM, ModelConfig
+
+DIMS = dict(geo_id_dim=4, geo_ex_dim=3, geo_h_dim=2, col_id_dim=4, col_h_dim=2)
+
+
+def tiny_model(seed=0) -> I3DMM:
+    cfg = ModelConfig(
+        n_frequencies=2,
+        ref_hidden=(16, 16),
+        deform_hidden=(16, 16),
+        deform_latent_in=(1,),
+        color_hidden=(16, 16),
+        color_latent_in=(1,),
+        **DIMS,
+    )
+    return I3DMM(cfg, seed=seed).eval()
+
+
+def tiny_space(seed=0) -> LatentSpace:
+    rng = np.random.default_rng(seed)
+    tables = {
+        "geo_id": rng.normal(size=(6, 4)),
+        "geo_ex": rng.normal(size=(3, 3)),
+        "geo_h": rng.normal(size=(4, 2)),
+        "col_id": rng.normal(size=(6, 4)),
+        "col_h": rng.normal(size=(3, 2)),
+    }
+    return LatentSpace(tables=tables, expressions=("neutral", "smile", "open"))
+
+
+def sphere_points(n=500, seed=0):
+    x = np.random.default_rng(seed).normal(size=(n, 3))
+    return 0.5 * x / np.linalg.norm(x, axis=1, keepdims=True)
+
+
+# --- correspondences ---------------------------------------------------------------------------
+
+
+def test_to_reference_is_x_plus_delta():
+    model = tiny_model()
+    zg = torch.randn(model.geo_dim)
+    x = sphere_points(50)
+    ref = cr.to_reference(model, zg, x, batch=7)
+    delta = model.deform(torch.as_tensor(x, dtype=torch.float32), zg).detach().double().numpy()
+    assert np.allclose(ref, x + delta, atol=1e-6)
+
+
+def test_identity_transfer_has_zero_error_with_a_model():
+    model = tiny_model()
+    zg = torch.randn(model.geo_dim) * 0.1
+    verts = sphere_points(400)
+    raw = trimesh.creation.icosphere(subdivisions=2, radius=0.5)  # coarser than the fit
+    template = raw.vertices * 200.0 + 3.0  # any injective truth, mm
+    tmpl, dist = cr.template_of(verts, raw.vertices, raw.faces, template)
+    assert dist.max() < 0.05
+    frame = cr.FitFrame(
+        verts, cr.to_reference(model, zg, verts), tmpl, np.ones(400, bool), 100.0
+    )
+    e = cr.correspondence_errors(frame, frame)
+    assert len(e) == 400 and np.max(e) < 1e-9
+
+
+def test_correspondence_error_of_known_mismatch():
+    # B is A moved rigidly, with the same reference and truth: no error; a wrong reference
+    # (permuted against the truth) gives a known error.
+    a = sphere_points(300)
+    rot = trimesh.transformations.rotation_matrix(0.3, [0, 1, 0])[:3, :3]
+    b = a @ rot.T + 0.1
+    template = a * 100.0
+    fa = cr.FitFrame(a, a.copy(), template, np.ones(300, bool), 2.0)
+    fb = cr.FitFrame(b, a.copy(), template.copy(), np.ones(300, bool), 2.0)
+    assert np.max(cr.correspondence_errors(fa, fb)) < 1e-9
+    # now the reference of B is permuted: point i of A maps to point perm[i] of B
+    perm = np.roll(np.arange(300), 1)
+    fb2 = cr.FitFrame(b[perm], a[perm], template[perm], np.ones(300, bool), 2.0)
+    assert np.max(cr.correspondence_errors(fa, fb2)) < 1e-9  # consistent relabelling: 0
+    fb3 = cr.FitFrame(b, a[perm], template.copy(), np.ones(300, bool), 2.0)
+    e = cr.correspondence_errors(fa, fb3)
+    expected = np.linalg.norm(b[np.argsort(perm)] - b, axis=1) * 2.0
+    assert np.allclose(np.sort(e), np.sort(expected))
+
+
+def test_template_gap_excludes_points_without_counterpart():
+    a = sphere_points(100)
+    fa = cr.FitFrame(a, a, a * 100, np.ones(100, bool), 1.0)
+    fb = cr.FitFrame(a[:50], a[:50], a[:50] * 100 + 0.0, np.ones(50, bool), 1.0)
+    e = cr.correspondence_errors(fa, fb, max_template_gap_mm=1e-6)
+    assert len(e) == 50
+
+
+def test_evaluation_table_diagonal_is_zero():
+    a = sphere_points(200)
+    frames = {
+        "s0": cr.FitFrame(a, a, a * 100, np.ones(200, bool), 1.0),
+        "s1": cr.FitFrame(a * 1.1, a + 0.001, a * 100, np.ones(200, bool), 1.1),
+    }
+    table, pooled = correspondence_evaluation(frames, AppsConfig())
+    assert len(table) == 4
+    diag = table[table.source == table.target]
+    assert np.allclose(diag["mean_mm"], 0.0)
+    assert len(pooled) == 400
+
+
+def test_label_transfer_and_landmark_snap():
+    ref = sphere_points(300)
+    labels = (ref[:, 0] > 0).astype(int)
+    assert np.array_equal(cr.transfer_values(labels, ref, ref), labels)
+    lm = np.vstack([ref[:3], np.full((1, 3), np.nan)])
+    moved = ref + np.array([0.0, 0.0, 1.0])
+    out = cr.transfer_landmarks(lm, ref, moved)
+    assert np.allclose(out[:3], moved[:3]) and np.isnan(out[3]).all()
+    assert np.allclose(cr.snap_to_scan(out, moved), out, equal_nan=True)
+
+
+def test_annotate_segments_regions():
+    lm = np.array(
+        [
+            [-0.3, 0.2, 0.8],
+            [-0.1, 0.2, 0.85],
+            [0.1, 0.2, 0.85],
+            [0.3, 0.2, 0.8],
+            [0.0, 0.0, 1.0],
+            [-0.15, -0.25, 0.85],
+            [0.15, -0.25, 0.85],
+            [0.0, -0.45, 0.8],
+        ]
+        + [[0.7, 0.1, 0.0]] * 4
+        + [[np.nan] * 3] * 4
+    )
+    pts = np.array([[0, 0, 0.95], [0.7, 0.1, 0.02], [-0.7, 0.1, 0.0], [0, 0.9, 0], [0, -0.9, 0]])
+    names = [cr.SEGMENTS[k] for k in cr.annotate_segments(pts, lm)]
+    assert names == ["face", "left_ear", "back", "scalp", "neck"]
+    assert cr.label_colors(np.array([0, 5])).shape == (2, 3)
+
+
+def test_landmark_errors_known_transform():
+    m = np.diag([2.0, 2.0, 2.0, 1.0])
+    m[:3, 3] = [1.0, 0.0, 0.0]
+    true_raw = np.arange(48, dtype=float).reshape(16, 3)
+    truth = {"landmarks_3d": [r.tolist() for r in true_raw[:15]] + [None]}
+    pred = true_raw @ m[:3, :3].T + m[:3, 3]
+    pred[0, 1] += 0.5
+    df = landmark_errors("s", pred, truth, {"matrix": m.tolist(), "mm_per_unit": 10.0})
+    assert len(df) == 15
+    assert np.isclose(df.error_mm.iloc[0], 5.0) and np.allclose(df.error_mm.iloc[1:], 0.0)
+
+
+def test_nan_rows():
+    out = nan_rows([[1, 2, 3], None, [None, 1, 2]])
+    assert out.shape == (3, 3) and np.isnan(out[1]).all() and np.isnan(out[2, 0])
+
+
+# --- editing and sampling -----------------------------------------------------------------------
+
+
+def test_pca_recovers_known_directions():
+    rng = np.random.default_rng(0)
+    basis = np.linalg.qr(rng.normal(size=(5, 5)))[0][:, :2].T  # 2 orthonormal rows
+    coef = np.array([[3.0, 1.0], [3.0, -1.0], [-3.0, 1.0], [-3.0, -1.0]])  # uncorrelated
+    codes = coef @ basis + 0.5
+    pca = latent_pca(codes)
+    assert len(pca.components) == 3
+    assert np.allclose(np.abs(pca.components[:2] @ basis.T), np.eye(2), atol=1e-8)
+    assert np.allclose(pca.std[:2], [np.sqrt(12.0), np.sqrt(4.0 / 3.0)])
+    assert np.allclose(pca.singular[:2], [6.0, 2.0])
+    assert np.allclose(pca.std[2:], 0, atol=1e-9)
+
+
+def test_set_component_back_is_identity_and_edit_reproduces_mesh():
+    space = tiny_space()
+    model = tiny_model()
+    zg = np.random.default_rng(1).normal(size=9).astype(np.float32) * 0.3
+    zc = np.random.default_rng(2).normal(size=6).astype(np.float32) * 0.3
+    pca = space.pca("geo_id")
+    z_id = zg[:4].astype(np.float64)
+    c = pc_coefficients(z_id, pca)
+    assert np.array_equal(set_component(z_id, pca, 1, c[1]), z_id)
+    # move PC 0 by +2 sd, then set it back to its original value
+    zg2, zc2 = apply_edit(zg, zc, Edit("geo_id", component=0, sigmas=2.0), space)
+    assert not np.allclose(zg2, zg)
+    parts = space.split(zg2, zc2)
+    parts["geo_id"] = set_component(parts["geo_id"], pca, 0, c[0])
+    zg3, zc3 = space.join(parts)
+    assert np.allclose(zg3, zg, atol=1e-6) and np.array_equal(zc3, zc)
+    cfg = ExtractConfig(resolution=32, coarse_resolution=32)
+    m0, _ = extract_model_mesh(model, torch.as_tensor(zg), torch.as_tensor(zc), cfg)
+    m3, _ = extract_model_mesh(model, torch.as_tensor(zg3), torch.as_tensor(zc3), cfg)
+    assert len(m0.vertices) > 0
+    assert m0.vertices.shape == m3.vertices.shape
+    assert np.allclose(m0.vertices, m3.vertices, atol=1e-4)
+
+
+def test_semantic_edits_replace_only_their_part():
+    space = tiny_space()
+    zg = np.zeros(9, np.float32)
+    zc = np.zeros(6, np.float32)
+    g, c = edit_fit(space, zg, zc, ["expression:smile"])
+    assert np.allclose(g[4:7], space.tables["geo_ex"][1]) and np.all(g[:4].numpy() == 0)
+    g, c = edit_fit(space, zg, zc, ["hairstyle:cap2"])
+    assert np.allclose(g[7:], space.tables["geo_h"][3]) and np.allclose(c[4:], space.tables["col_h"][2])
+    g, c = edit_fit(space, zg, zc, ["cap:cap1"])
+    assert np.all(g.numpy() == 0) and np.allclose(c[4:], space.tables["col_h"][1])
+
+
+def test_parse_edit():
+    assert parse_edit("geo_id:1:-2.5") == Edit("geo_id", component=1, sigmas=-2.5)
+    assert parse_edit("hairstyle:long").name == "long"
+    for bad in ("nose:1", "geo_id:1", "hairstyle:mohawk", "cap:", "col_id:x:1"):
+        with pytest.raises(ValueError):
+            parse_edit(bad)
+
+
+def test_sampling_is_deterministic_per_seed():
+    space = tiny_space()
+    a = sample_codes(space, 5, seed=3)
+    b = sample_codes(space, 5, seed=3)
+    c = sample_codes(space, 5, seed=4)
+    for x, y in zip(a, b, strict=True):
+        assert np.array_equal(x["z_geo"], y["z_geo"]) and np.array_equal(x["z_col"], y["z_col"])
+    assert not np.allclose(a[0]["z_geo"], c[0]["z_geo"])
+    for s in a:
+        hair = s["hairstyle"]
+        assert np.allclose(s["z_geo"][7:], space.row("geo_h", hair))
+        assert s["z_geo"].shape == (9,) and s["z_col"].shape == (6,)
+
+
+def test_sampling_with_zero_std_gives_the_mean():
+    from i3dmm.edit import SampleRecipe
+
+    space = tiny_space()
+    s = sample_codes(space, 1, seed=0, recipe=SampleRecipe(0.0, 0.0, 0.0))[0]
+    assert np.allclose(s["z_geo"][:4], space.tables["geo_id"].mean(0))
+    assert np.allclose(s["z_col"][:4], space.tables["col_id"].mean(0))
+
+
+# --- completion ----------------------------------------------------------------------------------
+
+
+def test_face_only_and_hairstyle_regulariser():
+    pts = np.array([[0, 0, 1.0], [0, 0, 0.8], [0, 0, -1.0]])
+    lm = np.full((16, 3), np.nan)
+    lm[4] = [0, 0, 1.0]
+    s = face_only({"points": pts, "sdf": np.zeros(3), "rgb": np.zeros((3, 3)), "landmarks": lm}, 0.5)
+    assert len(s["points"]) == 2
+    space = tiny_space()
+    zg, zc = completion_start(space, np.zeros(9), np.zeros(6), "long")
+    reg = hairstyle_regularizer(space, "long", 2.0)
+    assert float(reg(zg, zc)) == 0.0
+    zg2 = zg.clone()
+    zg2[8] += 1.0
+    assert np.isclose(float(reg(zg2, zc)), 2.0)
+
+
+def test_apps_config_from_mapping():
+    cfg = from_mapping(AppsConfig, {"edits": ["cap:cap2"], "trace": {"gamma": 0.5}})
+    assert cfg.trace.gamma == 0.5 and cfg.edits == ("cap:cap2",)
+    with pytest.raises(ValueError):
+        from_mapping(AppsConfig, {"edits": ["nose:1"]})
+    with pytest.raises(ValueError):
+        from_mapping(AppsConfig, {"unknown": 1})

@@ -1,0 +1,123 @@
+"""Hole closing, repair and normalisation on analytic shapes."""
+
+import numpy as np
+import pytest
+import trimesh
+from preprocess_shapes import HEAD_FACE, head_mesh, revolution
+
+from i3dmm.align import rigid
+from i3dmm.closing import (
+    CloseConfig,
+    boundary_loops,
+    close_head,
+    close_neck,
+    ear_clip,
+    merge_duplicates,
+    normalise,
+    repair,
+)
+from i3dmm.contract import ScanError
+from i3dmm.crop import CropConfig, crop_head, submesh
+
+
+def tilted_cylinder(radius=50.0, n=48):
+    """Top-capped cylinder (y in [-100, 100]) cut at the bottom by a tilted plane."""
+    v, f = revolution(lambda y: radius, np.linspace(100.0, -100.0, 81), n_around=n)
+    inside = v[:, 1] - 0.5 * v[:, 2] > -60.0  # plane rising towards +z
+    keep = inside[f].all(axis=1)
+    return submesh(v, f, np.full((len(v), 3), 100, np.uint8), keep)
+
+
+def test_boundary_loops_of_an_open_cylinder():
+    v, f, _ = tilted_cylinder()
+    loops = boundary_loops(f)
+    assert len(loops) == 1 and len(loops[0]) >= 48  # a staircase around 48 sections
+    # loop order follows the faces' directed edges
+    directed = {tuple(e) for e in np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])}
+    lp = loops[0]
+    assert all((int(a), int(b)) in directed for a, b in zip(lp, np.roll(lp, -1)))
+
+
+def test_ear_clip_triangulates_a_concave_polygon():
+    poly = np.array([[0, 0], [4, 0], [4, 4], [2, 1], [0, 4]], dtype=float)  # a notch
+    tris = ear_clip(poly)
+    assert tris.shape == (3, 3)
+    area = sum(
+        0.5 * abs(np.cross(poly[b] - poly[a], poly[c] - poly[a])) for a, b, c in tris
+    )
+    assert np.isclose(area, 16.0 - 0.5 * 4 * 3)
+
+
+def test_closing_extrudes_to_min_y_and_gives_the_prism_volume():
+    v, f, c = tilted_cylinder()
+    y_low = v[:, 1].min()
+    cv, cf, cc = close_neck(v, f, c, CloseConfig(patch_drop_mm=0.5))
+    mesh = repair(cv, cf, cc)
+    assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
+    assert np.isclose(mesh.vertices[:, 1].min(), y_low - 0.5)
+    n, r = 48, 50.0
+    polygon = 0.5 * n * r**2 * np.sin(2 * np.pi / n)
+    assert np.isclose(mesh.volume, polygon * (100.0 - (y_low - 0.5)), rtol=1e-6)
+    # the patch takes its colour from the boundary
+    assert np.all(np.asarray(mesh.visual.vertex_colors)[:, :3] == 100)
+
+
+def test_small_holes_are_closed_too():
+    v, f, c = tilted_cylinder()
+    centre = 40 * 48 + 7  # a vertex in the middle of the side
+    f = f[~np.any(f == centre, axis=1)]  # punch a hole: drop its six triangles
+    assert len(boundary_loops(f)) == 2
+    mesh = repair(*close_neck(v, f, c, CloseConfig()))
+    assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
+
+
+def test_pinched_boundary_is_split_into_loops():
+    v, f, c = tilted_cylinder()
+    f = f[5:]  # five top triangles that touch only at vertices
+    loops = boundary_loops(f)
+    neck = len(boundary_loops(tilted_cylinder()[1])[0])
+    assert sum(len(lp) for lp in loops) == 15 + neck  # every boundary edge once
+    assert all(len(np.unique(lp)) == len(lp) for lp in loops)  # simple loops
+    mesh = repair(*close_neck(v, f, c, CloseConfig()))
+    assert mesh.is_watertight and mesh.volume > 0
+
+
+def test_inverted_input_comes_out_outward():
+    v, f, c = tilted_cylinder()
+    mesh = repair(*close_neck(v, f[:, ::-1], c, CloseConfig()))
+    assert mesh.is_watertight and mesh.volume > 0
+
+
+def test_merge_duplicates_reconnects_texture_seams():
+    v, f, c = tilted_cylinder()
+    # split one vertex into a copy used by half of its faces (like an OBJ UV seam)
+    target = f[0, 0]
+    uses = np.argwhere(f == target)
+    v2 = np.concatenate([v, v[target : target + 1]])
+    c2 = np.concatenate([c, c[target : target + 1]])
+    f2 = f.copy()
+    for fi, k in uses[: len(uses) // 2]:
+        f2[fi, k] = len(v)
+    assert len(boundary_loops(f2)) >= 1
+    mv, mf, _ = merge_duplicates(v2, f2, c2, tol=1e-6)
+    assert len(mv) == len(v) and len(boundary_loops(mf)) == 1
+
+
+def test_close_head_end_to_end_watertight_in_unit_cube():
+    v, f = head_mesh()
+    c = np.full((len(v), 3), 200, np.uint8)
+    cv, cf, cc = crop_head("h", v, f, c, HEAD_FACE, CropConfig())
+    M = rigid(np.eye(3), [0.0, 0.0, -20.0])
+    mesh, raw_to_model = close_head("h", cv, cf, cc, M, 200.0, CloseConfig())
+    assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
+    assert np.abs(mesh.vertices).max() <= 1.0
+    np.testing.assert_allclose(raw_to_model[:3, :3], np.eye(3) / 200.0)
+    # the mesh is the cropped head mapped by raw_to_model (plus the new patch vertices)
+    mapped = cv @ raw_to_model[:3, :3].T + raw_to_model[:3, 3]
+    d = trimesh.proximity.ProximityQuery(mesh).signed_distance(mapped[::50])
+    assert np.abs(d).max() < 1e-6
+
+
+def test_head_that_does_not_fit_the_cube_is_an_error():
+    with pytest.raises(ScanError, match="'big'.*unit cube"):
+        normalise("big", np.array([[0.0, 0.0, 300.0]]), 200.0)

@@ -1,0 +1,53 @@
+"""Head cropping with the paper's landmark plane."""
+
+import numpy as np
+import pytest
+from preprocess_shapes import HEAD_FACE, head_mesh
+
+from i3dmm.align import apply, rigid
+from i3dmm.contract import ScanError
+from i3dmm.crop import CropConfig, crop_head, crop_plane, face_pieces
+
+
+def test_crop_plane_matches_the_paper_definition():
+    point, normal = crop_plane(HEAD_FACE)
+    v = HEAD_FACE[4] - HEAD_FACE[:4].mean(axis=0)
+    np.testing.assert_allclose(point, HEAD_FACE[7] + v / 2)
+    np.testing.assert_allclose(normal, v / np.linalg.norm(v))
+    assert np.all((HEAD_FACE - point) @ normal < 0)  # face landmarks on the kept side
+
+
+def test_crop_drops_shoulders_and_debris_and_keeps_colours():
+    v, f = head_mesh()
+    # a tiny debris triangle floating next to the head
+    debris = np.array([[200.0, 0.0, 0.0], [201.0, 0.0, 0.0], [200.0, 1.0, 0.0]])
+    f = np.concatenate([f, [[len(v), len(v) + 1, len(v) + 2]]])
+    v = np.concatenate([v, debris])
+    colors = np.zeros((len(v), 3), dtype=np.uint8)
+    colors[:, 0] = np.clip(v[:, 1] + 128, 0, 255).astype(np.uint8)  # colour encodes height
+    # pose the scan somewhere else: the crop must not care
+    R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    T = rigid(R, [10.0, 20.0, 30.0])
+    cv, cf, cc = crop_head("s", apply(T, v), f, colors, apply(T, HEAD_FACE), CropConfig())
+    back = apply(np.linalg.inv(T), cv)
+    assert back[:, 1].min() > -250.0  # no shoulder vertex left
+    assert back[:, 1].max() > 100.0  # the top of the head is kept
+    assert not np.any(back[:, 0] > 150.0)  # debris dropped
+    point, normal = crop_plane(HEAD_FACE)
+    assert np.all((back - point) @ normal < 0)
+    np.testing.assert_array_equal(cc[:, 0], np.clip(back[:, 1] + 128, 0, 255).astype(np.uint8))
+    assert len(np.unique(face_pieces(cf, len(cv)))) == 1
+
+
+def test_crop_errors_name_the_scan():
+    v, f = head_mesh()
+    c = np.zeros((len(v), 3), dtype=np.uint8)
+    with pytest.raises(ScanError, match="'s1'.*vertices left"):
+        crop_head("s1", v, f, c, HEAD_FACE, CropConfig(min_vertices=10**6))
+    with pytest.raises(ScanError, match="'s2'.*no triangles"):
+        crop_head("s2", v, np.zeros((0, 3), int), c, HEAD_FACE, CropConfig())
+
+
+def test_crop_config_is_checked():
+    with pytest.raises(ValueError, match="min_piece_fraction"):
+        CropConfig(min_piece_fraction=0.0).check()

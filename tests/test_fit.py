@@ -1,0 +1,73 @@
+"""Latent fitting recovers the codes that generated the samples; the network stays frozen."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from i3dmm.config import from_mapping
+from i3dmm.fit import FitConfig, fit_latents
+from i3dmm.losses import LossWeights
+from i3dmm.model import I3DMM, ModelConfig
+
+TINY = ModelConfig(
+    n_frequencies=2,
+    ref_hidden=(32, 32),
+    deform_hidden=(32, 32),
+    deform_latent_in=(),
+    color_hidden=(32, 32),
+    color_latent_in=(),
+    geo_id_dim=2,
+    geo_ex_dim=2,
+    geo_h_dim=2,
+    col_id_dim=2,
+    col_h_dim=2,
+)
+
+
+def samples_of(model, z_geo, z_col, n=2000, seed=0):
+    x = torch.from_numpy(np.random.default_rng(seed).uniform(-1, 1, (n, 3)).astype(np.float32))
+    with torch.no_grad():
+        out = model(x, z_geo, z_col)
+    return x.numpy(), out["sdf"].numpy(), out["rgb"].numpy()
+
+
+def test_fit_recovers_generating_codes_and_freezes_the_network():
+    model = I3DMM(TINY, seed=0)
+    g = torch.Generator().manual_seed(1)
+    z_geo, z_col = torch.randn(6, generator=g) * 0.5, torch.randn(4, generator=g) * 0.5
+    x, s, c = samples_of(model, z_geo, z_col)
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    weights = LossWeights(deform=0.0, latent=0.0)  # the generating codes have loss 0
+    cfg = FitConfig(iterations=150, samples_per_step=512, lr=3e-2, autocast=False)
+    res = fit_latents(model, x, s, c, torch.zeros(6), torch.zeros(4), cfg, weights)
+    assert res.history[-1]["total"] < 0.2 * res.history[0]["total"]
+    assert res.z_geo.shape == (6,) and res.z_col.shape == (4,)
+    for k, v in model.state_dict().items():
+        torch.testing.assert_close(v, before[k], rtol=0, atol=0)
+    # colour code error shrinks (the colour is linear enough in its code to identify it)
+    assert (res.z_col - z_col).norm() < 0.5 * z_col.norm()
+
+
+def test_fit_is_seeded_and_restarts_keep_the_best():
+    model = I3DMM(TINY, seed=0)
+    x, s, c = samples_of(model, torch.full((6,), 0.3), torch.full((4,), -0.3))
+    cfg = FitConfig(iterations=5, samples_per_step=256, restarts=3, restart_std=0.1)
+    a = fit_latents(model, x, s, c, torch.zeros(6), torch.zeros(4), cfg, LossWeights())
+    b = fit_latents(model, x, s, c, torch.zeros(6), torch.zeros(4), cfg, LossWeights())
+    torch.testing.assert_close(a.z_geo, b.z_geo)
+    assert len(a.restart_losses) == 3 and len(a.history) == 5
+    assert len(set(a.restart_losses)) == 3
+
+
+def test_fit_checks_inputs():
+    model = I3DMM(TINY, seed=0)
+    x, s, c = samples_of(model, torch.zeros(6), torch.zeros(4), n=10)
+    cfg = FitConfig(iterations=1)
+    with pytest.raises(ValueError, match="z_geo_init"):
+        fit_latents(model, x, s, c, torch.zeros(5), torch.zeros(4), cfg, LossWeights())
+    with pytest.raises(ValueError, match="sdf"):
+        fit_latents(model, x, s[:5], c, torch.zeros(6), torch.zeros(4), cfg, LossWeights())
+    with pytest.raises(ValueError, match="fit.restarts"):
+        from_mapping(FitConfig, {"restarts": 0})

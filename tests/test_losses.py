@@ -1,0 +1,114 @@
+"""Loss terms with known values (i3dmm.losses)."""
+
+import pytest
+import torch
+
+from i3dmm.losses import (
+    LossWeights,
+    color_loss,
+    deformation_loss,
+    fill_covered_ears,
+    landmark_loss,
+    latent_loss,
+    sdf_loss,
+    total_loss,
+)
+
+
+def test_sdf_loss_zero_on_perfect_prediction():
+    gt = torch.linspace(-0.5, 0.5, 101)
+    assert sdf_loss(gt.clone(), gt, 0.1) == 0.0
+
+
+def test_sdf_loss_clamps_beyond_t():
+    # both beyond +t: clamped to the same value, no loss and no gradient
+    pred = torch.tensor([0.5, -0.3], requires_grad=True)
+    gt = torch.tensor([0.2, -0.9])
+    loss = sdf_loss(pred, gt, 0.1)
+    assert loss == 0.0
+    loss.backward()
+    assert torch.all(pred.grad == 0)
+    # inside vs beyond: |0.05 - 0.1| and |-0.02 - (-0.1)|
+    loss = sdf_loss(torch.tensor([0.05, -0.02]), torch.tensor([0.3, -0.4]), 0.1)
+    assert loss.item() == pytest.approx((0.05 + 0.08) / 2)
+
+
+def test_sdf_loss_rejects_bad_arguments():
+    with pytest.raises(ValueError, match="shape"):
+        sdf_loss(torch.zeros(3), torch.zeros(4), 0.1)
+    with pytest.raises(ValueError, match="clamp"):
+        sdf_loss(torch.zeros(3), torch.zeros(3), 0.0)
+
+
+def test_color_loss_sums_channels_and_averages_points():
+    pred = torch.tensor([[0.1, 0.2, 0.3], [1.0, 1.0, 1.0]])
+    gt = torch.tensor([[0.1, 0.2, 0.3], [0.5, 0.0, 1.0]])
+    assert color_loss(pred, gt).item() == pytest.approx((0.0 + 1.5) / 2)
+    with pytest.raises(ValueError, match="pred"):
+        color_loss(torch.zeros(2, 2), torch.zeros(2, 2))
+
+
+def test_deformation_loss_is_mean_length():
+    delta = torch.tensor([[3.0, 4.0, 0.0], [0.0, 0.0, 1.0]])
+    assert deformation_loss(delta).item() == pytest.approx(3.0)
+
+
+def test_latent_loss_is_mean_of_norms():
+    z_geo = torch.tensor([[3.0, 4.0], [0.0, 0.0]])
+    z_col = torch.tensor([[0.0, 1.0], [0.0, 2.0]])
+    assert latent_loss(z_geo, z_col).item() == pytest.approx((5 + 1 + 0 + 2) / 2)
+    with pytest.raises(ValueError, match="z_geo"):
+        latent_loss(torch.zeros(2, 3), torch.zeros(3, 3))
+
+
+def test_landmark_loss_zero_when_all_deform_to_same_point():
+    same = torch.randn(1, 16, 3).expand(5, 16, 3)
+    assert landmark_loss(same).item() == pytest.approx(0.0, abs=1e-5)
+    p = torch.randn(1, 16, 3).expand(5, 16, 3).clone().requires_grad_(True)
+    landmark_loss(p).backward()
+    assert torch.isfinite(p.grad).all()
+
+
+def test_landmark_loss_known_value():
+    a = torch.zeros(1, 16, 3)
+    b = a.clone()
+    b[0, :, 0] = 2.0  # every landmark 2 apart
+    assert landmark_loss(torch.cat([a, b])).item() == pytest.approx(2.0)
+    c = a.clone()
+    c[0, :, 1] = 2.0  # pairs: |ab|=2, |ac|=2, |bc|=2*sqrt(2)
+    assert landmark_loss(torch.cat([a, b, c])).item() == pytest.approx((4 + 8**0.5) / 3)
+    assert landmark_loss(a).item() == 0.0  # one scan: no pairs
+
+
+def test_fill_covered_ears_uses_the_ear_points():
+    lms = torch.arange(2 * 16 * 3, dtype=torch.float32).reshape(2, 16, 3)
+    lms[1, 8:12] = float("nan")  # scan 1: left ear covered
+    ears = torch.tensor([[[9.0, 9, 9], [8, 8, 8]], [[1.0, 2, 3], [4, 5, 6]]], requires_grad=True)
+    out = fill_covered_ears(lms, ears)
+    assert torch.equal(out[0], lms[0])
+    assert torch.equal(out[1, :8], lms[1, :8]) and torch.equal(out[1, 12:], lms[1, 12:])
+    assert torch.equal(out[1, 8:12], torch.tensor([1.0, 2, 3]).expand(4, 3))
+    out.sum().backward()
+    assert ears.grad[1, 0].tolist() == [4.0, 4.0, 4.0]  # 4 rows use the left ear point
+    assert torch.all(ears.grad[0] == 0) and torch.all(ears.grad[1, 1] == 0)
+    with pytest.raises(ValueError, match="ear_points"):
+        fill_covered_ears(lms, ears[:1])
+
+
+def test_total_loss_weights_terms_and_skips_landmarks_for_fitting():
+    w = LossWeights(sdf=2.0, color=0.5, deform=0.1, latent=0.01, landmark=3.0, clamp=0.1)
+    sdf_pred, sdf_gt = torch.tensor([[0.05]]), torch.tensor([[0.0]])
+    rgb_pred, rgb_gt = torch.ones(1, 1, 3), torch.zeros(1, 1, 3)
+    delta = torch.tensor([[[0.0, 0.0, 2.0]]])
+    z_geo, z_col = torch.tensor([[3.0, 4.0]]), torch.tensor([[0.0, 1.0]])
+    total, terms = total_loss(w, sdf_pred, sdf_gt, rgb_pred, rgb_gt, delta, z_geo, z_col)
+    assert "landmark" not in terms
+    assert total.item() == pytest.approx(2 * 0.05 + 0.5 * 3 + 0.1 * 2 + 0.01 * 6)
+    lm = torch.zeros(2, 16, 3)
+    lm[1, :, 0] = 1.0
+    total2, terms2 = total_loss(
+        w, sdf_pred, sdf_gt, rgb_pred, rgb_gt, delta, z_geo, z_col, lm, latent_scale=0.5
+    )
+    assert terms2["landmark"].item() == pytest.approx(1.0)
+    assert total2.item() == pytest.approx(total.item() - 0.03 + 3.0)
+    assert terms2["total"].item() == pytest.approx(total2.item())

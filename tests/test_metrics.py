@@ -1,0 +1,145 @@
+"""Metrics on analytic meshes with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from i3dmm.metrics import (
+    EvaluateConfig,
+    face_mask,
+    fscore,
+    mesh_metrics,
+    point_metrics,
+    sample_surface,
+    transfer_mask,
+)
+
+THR = {"fscore": 0.01, "fscore_1mm": 1.0, "fscore_2_5mm": 2.5}
+
+
+def sphere(radius, subdivisions=5):
+    m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    return np.asarray(m.vertices), np.asarray(m.faces)
+
+
+def test_sample_surface_is_on_the_mesh_and_seeded():
+    v, f = sphere(2.0)
+    p, c = sample_surface(v, f, 5000, seed=3)
+    assert c is None and p.shape == (5000, 3)
+    np.testing.assert_allclose(np.linalg.norm(p, axis=1), 2.0, atol=2e-3)
+    np.testing.assert_array_equal(p, sample_surface(v, f, 5000, seed=3)[0])
+    assert not np.array_equal(p, sample_surface(v, f, 5000, seed=4)[0])
+    # uniform by area: the two hemispheres get about half the points each
+    assert abs((p[:, 2] > 0).mean() - 0.5) < 0.03
+
+
+def test_sample_surface_interpolates_vertex_colours():
+    v = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    f = np.array([[0, 1, 2]])
+    col = np.array([[255, 0, 0], [255, 0, 0], [255, 0, 0]], np.uint8)
+    p, c = sample_surface(v, f, 100, seed=0, colors=col)
+    np.testing.assert_allclose(c, np.tile([1.0, 0, 0], (100, 1)))
+    assert np.all(p[:, :2] >= 0) and np.all(p[:, :2].sum(1) <= 1 + 1e-12)
+    with pytest.raises(ValueError, match="colors"):
+        sample_surface(v, f, 10, 0, colors=col[:2])
+    with pytest.raises(ValueError, match="faces"):
+        sample_surface(v, np.array([[0, 1, 5]]), 10, 0)
+
+
+def test_identical_meshes_give_zero_chamfer_and_full_fscore():
+    v, f = sphere(1.0, subdivisions=3)
+    col = np.full((len(v), 3), 128, np.uint8)
+    cfg = EvaluateConfig(points=4000)
+    lm = np.array(
+        [
+            [-0.3, 0.2, 0.9],
+            [-0.1, 0.2, 0.95],
+            [0.1, 0.2, 0.95],
+            [0.3, 0.2, 0.9],
+            [0, 0, 1.0],
+            [-0.2, -0.3, 0.9],
+            [0.2, -0.3, 0.9],
+            [0, -0.6, 0.8],
+        ]
+    )
+    # same mesh, same seed for both sides -> the very same points
+    gp, gc = sample_surface(v, f, 4000, 0, col)
+    m = point_metrics(gp, gp.copy(), THR, gc, gc.copy())
+    assert m["chamfer"] == 0.0 and m["colour"] == 0.0
+    assert m["fscore"] == m["fscore_1mm"] == m["fscore_2_5mm"] == 100.0
+    rows = mesh_metrics((v, f, col), (v, f, col), lm, 100.0, cfg)
+    assert [r["region"] for r in rows] == ["full", "face"]
+    for r in rows:  # both surfaces are sampled with the same seed: the very same points
+        assert r["chamfer_mm"] == 0.0 and r["colour"] == pytest.approx(0.0, abs=1e-12)
+        assert r["fscore"] == r["fscore_1mm"] == r["fscore_2_5mm"] == 100.0
+
+
+def test_spheres_r_and_r_plus_d_give_chamfer_d():
+    r, d = 1.0, 0.1
+    g, p = sphere(r), sphere(r + d)
+    gp, _ = sample_surface(*g, 60000, 0)
+    pp, _ = sample_surface(*p, 60000, 1)
+    m = point_metrics(gp, pp, THR)
+    assert m["chamfer"] == pytest.approx(d, rel=0.01)
+    assert m["gt_to_pred"] == pytest.approx(d, rel=0.01)
+    assert m["fscore"] == 0.0  # every distance is d = 0.1 > 0.01
+    m = point_metrics(gp, pp, {"f": 0.2}, scale=10.0)  # scale: chamfer 1.0, threshold 0.2 < 1
+    assert m["chamfer"] == pytest.approx(10 * d, rel=0.01) and m["f"] == 0.0
+
+
+def test_colour_error_is_the_rgb_distance():
+    pts = np.random.default_rng(0).normal(size=(500, 3))
+    m = point_metrics(pts, pts, THR, np.zeros((500, 3)), np.full((500, 3), 0.1))
+    assert m["colour"] == pytest.approx(0.1 * np.sqrt(3))
+    assert np.isnan(point_metrics(pts, pts, THR)["colour"])
+
+
+def test_fscore_known_values():
+    assert fscore(np.array([0.0, 1.0]), np.array([0.0, 0.0]), 0.5) == pytest.approx(
+        100 * 2 * 0.5 * 1.0 / 1.5
+    )
+    assert fscore(np.ones(3), np.ones(3), 0.5) == 0.0
+    with pytest.raises(ValueError, match="threshold"):
+        fscore(np.ones(3), np.ones(3), 0.0)
+
+
+def test_masked_to_unmasked_directions():
+    # gt: a plane patch x in [0, 2]; pred: only the part x in [0, 1], shifted by 0.05 in z.
+    rng = np.random.default_rng(0)
+    gt = np.c_[rng.random((4000, 1)) * 2, rng.random((4000, 1)), np.zeros((4000, 1))]
+    pred = np.c_[rng.random((2000, 1)), rng.random((2000, 1)), np.full((2000, 1), 0.05)]
+    gmask = gt[:, 0] < 0.9  # the face mask covers only the predicted part
+    pmask = transfer_mask(pred, gt, gmask)
+    full = point_metrics(gt, pred, THR)
+    face = point_metrics(gt, pred, THR, gt_mask=gmask, pred_mask=pmask)
+    assert full["gt_to_pred"] == pytest.approx(0.5 * 0.5 + 0.5 * 0.05, rel=0.1)  # missing half
+    assert face["chamfer"] == pytest.approx(0.05, rel=0.05)
+
+
+def test_face_mask_selects_the_front_and_leaves_out_the_mouth():
+    # head: sphere of radius 1, face looking at +z
+    v, f = sphere(1.0, subdivisions=4)
+    pts, _ = sample_surface(v, f, 20000, 0)
+    lm = np.array(
+        [
+            [-0.45, 0.25, 0.86],
+            [-0.15, 0.25, 0.96],
+            [0.15, 0.25, 0.96],
+            [0.45, 0.25, 0.86],
+            [0.0, 0.0, 1.0],
+            [-0.25, -0.35, 0.9],
+            [0.25, -0.35, 0.9],
+            [0.0, -0.7, 0.71],
+        ]
+    )
+    cfg = EvaluateConfig()
+    mask = face_mask(pts, lm, cfg)
+    assert mask.any() and not mask[pts[:, 2] < -0.2].any()  # nothing on the back
+    assert mask[(pts[:, 2] > 0.9) & (np.abs(pts[:, 1]) < 0.3)].all()  # the face centre is in
+    # an inner mouth cavity point behind the corners is left out
+    cavity = np.array([[0.0, -0.35, 0.7]])
+    assert not face_mask(cavity, lm, cfg)[0]
+    with pytest.raises(ValueError, match="landmarks"):
+        face_mask(pts, lm[:5], cfg)

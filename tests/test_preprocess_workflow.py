@@ -1,0 +1,145 @@
+"""The preprocessing rules by subprocess: dry run, end-to-end run, incremental re-runs,
+bad input with --keep-going."""
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import trimesh
+from preprocess_shapes import HEAD_FACE, write_scan
+
+from i3dmm import io
+from i3dmm.align import apply, procrustes
+
+ROOT = Path(__file__).resolve().parents[1]
+SNAKEFILE = ROOT / "workflow" / "Snakefile"
+TARGETS = ["results/qa/preprocess.tsv", "results/qa/preprocess_grid.png"]
+
+
+def make_project(tmp: Path, scans):
+    """A working directory with config/config.yaml and a sheet of synthetic scans."""
+    shutil.copytree(ROOT / "config", tmp / "config")
+    cfg = (tmp / "config" / "config.yaml").read_text()
+    cfg = re.sub(r"(?m)^scans: .*$", "scans: data/scans.tsv", cfg)
+    (tmp / "config" / "config.yaml").write_text(cfg)
+    rows = [write_scan(tmp / "data", **s)[0] for s in scans]
+    io.write_sheet(tmp / "data" / "scans.tsv", pd.DataFrame(rows))
+    return rows
+
+
+def add_rows(tmp: Path, rows):
+    sheet = pd.read_csv(tmp / "data" / "scans.tsv", sep="\t", dtype=str)
+    io.write_sheet(tmp / "data" / "scans.tsv", pd.concat([sheet, pd.DataFrame(rows)]))
+
+
+def snakemake(tmp: Path, *args, check=True):
+    cmd = [sys.executable, "-m", "snakemake", "-s", str(SNAKEFILE), "-d", str(tmp)]
+    cmd += ["--cores", "2", *args]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    out = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp, env=env)
+    if check and out.returncode != 0:
+        raise AssertionError(out.stdout + out.stderr)
+    return out
+
+
+def planned_jobs(tmp: Path, *targets) -> dict[str, int]:
+    """Rule -> job count of a dry run (empty when there is nothing to do)."""
+    out = snakemake(tmp, "-n", *(targets or TARGETS))
+    jobs = {}
+    for line in (out.stdout + out.stderr).splitlines():
+        m = re.match(r"^\s*(\w+)\s+(\d+)\s*$", line)
+        if m and m.group(1) not in ("total", "job", "count"):
+            jobs[m.group(1)] = int(m.group(2))
+    return jobs
+
+
+BASE = [
+    {"scan": "a0", "subject": 0, "seed": 0},
+    {"scan": "a1", "subject": 0, "seed": 1, "units": "cm"},
+    {"scan": "b0", "subject": 1, "seed": 2},
+    {"scan": "t0", "subject": 2, "seed": 3, "split": "test"},
+]
+
+
+def test_dry_run_plans_the_chain(tmp_path):
+    make_project(tmp_path, BASE)
+    jobs = planned_jobs(tmp_path)
+    assert jobs == {
+        "lift_landmarks": 4,
+        "crop": 4,
+        "align": 1,
+        "register": 1,
+        "close": 4,
+        "qa_render": 4,
+        "qa_preprocess": 1,
+    }
+
+
+@pytest.mark.slow
+def test_end_to_end_incremental_and_bad_input(tmp_path):
+    make_project(tmp_path, BASE)
+    snakemake(tmp_path, *TARGETS)
+    table = pd.read_csv(tmp_path / "results/qa/preprocess.tsv", sep="\t")
+    assert table["watertight"].all() and table["inside_cube"].all()
+    assert table["volume_ok"].all() and table["winding_consistent"].all()
+    for scan in ("a0", "a1", "b0", "t0"):
+        head = trimesh.load(tmp_path / f"results/preprocessed/{scan}/head.ply", process=False)
+        assert head.is_watertight and head.is_winding_consistent and head.volume > 0
+        assert np.abs(head.vertices).max() <= 1.0
+    assert planned_jobs(tmp_path) == {}  # nothing left to do
+
+    # 1. A new test scan: only its own jobs (the training alignment is untouched).
+    add_rows(tmp_path, [write_scan(tmp_path / "data", "t1", 3, "test", seed=9)[0]])
+    assert planned_jobs(tmp_path) == {
+        "lift_landmarks": 1,
+        "crop": 1,
+        "register": 1,
+        "close": 1,
+        "qa_render": 1,
+        "qa_preprocess": 1,
+    }
+    snakemake(tmp_path, *TARGETS)
+
+    # 2. A new training scan with the mean face: the synchronisation re-runs, but every
+    #    transform stays within tolerance, so after `align_all` only the new scan is closed.
+    summary = io.read_json(tmp_path / "results/align/summary.json")
+    mean_face = np.array(summary["mean_landmarks"][:8])
+    subject1 = HEAD_FACE * np.array([1.05, 0.97, 1.02])  # write_scan's subject 1 scaling
+    face = apply(procrustes(mean_face, subject1), mean_face)  # mean face placed on the head
+    row, _ = write_scan(tmp_path / "data", "m0", 1, "train", seed=7, face=face)
+    add_rows(tmp_path, [row])
+    before = {s: (tmp_path / f"results/align/{s}.json").read_bytes() for s in ("a0", "a1", "b0")}
+    snakemake(tmp_path, "align_all")
+    after = {s: (tmp_path / f"results/align/{s}.json").read_bytes() for s in before}
+    moved = sorted(s for s in before if before[s] != after[s])
+    jobs = planned_jobs(tmp_path)
+    assert jobs.get("close", 0) == 1 + len(moved)
+    assert jobs.get("lift_landmarks", 0) == 0 and jobs.get("crop", 0) == 0
+    assert moved == []  # the mean-shaped scan moves nobody beyond tolerance
+    snakemake(tmp_path, *TARGETS)
+    assert planned_jobs(tmp_path) == {}
+
+    # 3. Bad test scans: one clear error per scan; --keep-going finishes the others.
+    bad = []
+    r, _ = write_scan(tmp_path / "data", "bad_empty", 0, "test", seed=11)
+    (tmp_path / "data/scans/bad_empty/mesh.ply").write_text("ply\nformat ascii 1.0\nend_header\n")
+    bad.append(r)
+    r, _ = write_scan(tmp_path / "data", "bad_units", 0, "test", seed=12, units="m")
+    lm = io.read_json(tmp_path / "data/scans/bad_units/landmarks.json")
+    io.write_json(tmp_path / "data/scans/bad_units/landmarks.json", dict(lm, units="mm"))
+    bad.append(r)
+    good, _ = write_scan(tmp_path / "data", "t2", 2, "test", seed=13)
+    add_rows(tmp_path, [*bad, good])
+    out = snakemake(tmp_path, "--keep-going", *TARGETS, check=False)
+    assert out.returncode != 0
+    assert (tmp_path / "results/preprocessed/t2/head.ply").exists()
+    log_empty = (tmp_path / "logs/landmarks/bad_empty.log").read_text()
+    log_units = (tmp_path / "logs/landmarks/bad_units.log").read_text()
+    assert "scan 'bad_empty'" in log_empty and ("empty" in log_empty or "read" in log_empty)
+    assert "scan 'bad_units'" in log_units and "wrong 'units'" in log_units

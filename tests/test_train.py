@@ -1,0 +1,301 @@
+"""Training on analytic data: spheres of different radii as subjects (i3dmm.train)."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+import yaml
+
+from i3dmm import io
+from i3dmm.config import to_mapping
+from i3dmm.losses import LossWeights
+from i3dmm.model import ModelConfig
+from i3dmm.train import (
+    LatentIndex,
+    TrainConfig,
+    TrainModule,
+    epoch_batches,
+    gather_batch,
+    initial_ear_points,
+    learning_rates,
+    load_checkpoint,
+    load_training_data,
+    make_optimizer,
+    run_training,
+    train_step,
+)
+
+TINY = ModelConfig(
+    n_frequencies=2,
+    ref_hidden=(32, 32),
+    deform_hidden=(32, 32, 32),
+    deform_latent_in=(2,),
+    color_hidden=(32, 32),
+    color_latent_in=(1,),
+    geo_id_dim=4,
+    geo_ex_dim=4,
+    geo_h_dim=4,
+    col_id_dim=4,
+    col_h_dim=4,
+)
+DIRS = np.random.default_rng(123).normal(size=(16, 3))
+DIRS /= np.linalg.norm(DIRS, axis=1, keepdims=True)
+
+
+def _sphere(path, radius, center, n, seed, covered):
+    """Samples of a sphere: exact SDF, colour from the normal, 16 landmarks on the surface."""
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    pts = np.concatenate([center + radius * d + rng.normal(scale=0.02, size=(n, 3)),
+                          rng.uniform(-1, 1, size=(n // 4, 3))])  # fmt: skip
+    rel = pts - center
+    dist = np.linalg.norm(rel, axis=1, keepdims=True)
+    lm = center + radius * DIRS
+    if covered:
+        lm[8:] = np.nan
+    io.write_npz(
+        path,
+        points=pts.astype(np.float32),
+        sdf=(dist[:, 0] - radius).astype(np.float32),
+        rgb=(0.5 + 0.5 * rel / np.maximum(dist, 1e-6)).astype(np.float32),
+        landmarks=lm.astype(np.float32),
+        kind=np.zeros(len(pts), np.uint8),
+    )
+
+
+@pytest.fixture
+def spheres(tmp_path):
+    """3 subjects x 2 expressions; subject 2's neutral scan has long hair (ears covered)."""
+    rows, paths = [], {}
+    for s, radius in enumerate([0.5, 0.6, 0.7]):
+        for e, (ex, dy) in enumerate([("neutral", 0.0), ("mouth_open", 0.1)]):
+            scan = f"s{s}_{ex}"
+            hair = "long" if (s, e) == (2, 0) else "short"
+            paths[scan] = tmp_path / "samples" / f"{scan}.npz"
+            _sphere(paths[scan], radius, np.array([0, dy, 0]), 2000, 10 * s + e, hair == "long")
+            rows.append(dict(scan=scan, subject=f"s{s}", expression=ex, hairstyle=hair,
+                             split="train", mesh="m.obj", landmarks="l.json"))  # fmt: skip
+    rows.append(dict(rows[0], scan="test0", split="test"))
+    return pd.DataFrame(rows).set_index("scan", drop=False), paths, tmp_path
+
+
+def _cfg(**kw):
+    base = dict(epochs=4, scans_per_batch=4, samples_per_scan=256, pretrain_steps=5,
+                pretrain_samples=512, checkpoint_every=2, threads=1, precision="fp32")  # fmt: skip
+    return TrainConfig(**(base | kw))
+
+
+def test_latent_index_rows_and_json(spheres):
+    sheet, _, _ = spheres
+    index = LatentIndex.from_sheet(sheet)
+    assert "test0" not in index.scans and len(index.scans) == 6
+    assert index.subjects == ("s0", "s1", "s2") and index.expressions == ("mouth_open", "neutral")
+    assert index.rows("s2_neutral") == {"geo_id": 2, "geo_ex": 1, "geo_h": 1, "col_id": 2,
+                                        "col_h": 0}  # fmt: skip
+    back = LatentIndex.from_json(index.to_json())
+    assert back == index
+    assert index.ids(["s1_mouth_open"])["geo_id"].tolist() == [1]
+    with pytest.raises(ValueError, match="expression"):
+        index.rows_for("s0", "smile", "short")
+    with pytest.raises(ValueError, match="training scan"):
+        index.rows("test0")
+
+
+def test_epoch_batches_cover_every_scan_with_equal_batches():
+    batches = epoch_batches(7, 3, seed=0, epoch=5)
+    assert [len(b) for b in batches] == [3, 3, 3]
+    assert set(sum(batches, [])) == set(range(7))
+    assert batches == epoch_batches(7, 3, seed=0, epoch=5)
+    assert batches != epoch_batches(7, 3, seed=0, epoch=6)
+
+
+def test_gather_batch_is_independent_of_the_split(spheres):
+    sheet, paths, _ = spheres
+    data = load_training_data(LatentIndex.from_sheet(sheet), paths)
+    whole = gather_batch(data, [3, 1, 4, 0], [0, 1, 2, 3], 16, (0, 3, 1, 0), torch.device("cpu"))
+    half = gather_batch(data, [4, 0], [2, 3], 16, (0, 3, 1, 0), torch.device("cpu"))
+    assert torch.equal(whole["points"][2:], half["points"])
+    assert whole["points"].shape == (4, 16, 3) and whole["landmarks"].shape == (4, 16, 3)
+
+
+def _module(sheet, paths):
+    from i3dmm.model import I3DMM, LatentTables
+
+    index = LatentIndex.from_sheet(sheet)
+    data = load_training_data(index, paths)
+    latents = LatentTables(3, 2, 4, 3, TINY, seed=1)
+    module = TrainModule(I3DMM(TINY, seed=0), latents, initial_ear_points(data.landmarks))
+    return index, data, module
+
+
+def test_gradients_reach_every_latent_table_and_the_ear_point(spheres):
+    sheet, paths, _ = spheres
+    index, data, module = _module(sheet, paths)
+    rows = list(range(6))
+    batch = gather_batch(data, rows, rows, 64, (0,), torch.device("cpu"))
+    total, terms = module(batch, index.ids(list(index.scans)), LossWeights(), 1.0)
+    total.backward()
+    for name in ("geo_id", "geo_ex", "geo_h", "col_id", "col_h"):
+        grad = getattr(module.latents, name).weight.grad
+        assert grad is not None and grad.abs().sum() > 0, name
+    covered = index.scans.index("s2_neutral")
+    g = module.ear_points.grad
+    assert g[covered].abs().sum() > 0  # the covered scan's learnable ear points are used
+    others = [i for i in range(6) if i != covered]
+    assert torch.all(g[others] == 0)  # visible ears use their annotations
+    assert set(terms) == {"sdf", "color", "deform", "latent", "landmark", "total"}
+
+
+def test_covered_ear_landmarks_follow_the_learnable_point(spheres):
+    sheet, paths, _ = spheres
+    index, data, module = _module(sheet, paths)
+    rows = list(range(6))
+    batch = gather_batch(data, rows, rows, 8, (0,), torch.device("cpu"))
+    ids = index.ids(list(index.scans))
+    covered = index.scans.index("s2_neutral")
+    _, t0 = module(batch, ids, LossWeights(), 1.0)
+    with torch.no_grad():
+        module.ear_points[covered] += 5.0  # far away: the landmark loss must grow
+    _, t1 = module(batch, ids, LossWeights(), 1.0)
+    assert t1["landmark"] > t0["landmark"] + 0.5
+    with torch.no_grad():
+        module.ear_points[0] += 5.0  # a scan with visible ears: no effect
+    _, t2 = module(batch, ids, LossWeights(), 1.0)
+    assert torch.allclose(t2["landmark"], t1["landmark"])
+
+
+def test_train_step_lowers_the_loss_on_a_fixed_batch(spheres):
+    sheet, paths, _ = spheres
+    index, data, module = _module(sheet, paths)
+    opt = make_optimizer(module, _cfg())
+    rows = list(range(6))
+    batch = gather_batch(data, rows, rows, 256, (0,), torch.device("cpu"))
+    ids = index.ids(list(index.scans))
+    first = train_step(module, opt, batch, ids, LossWeights(), amp_dtype=torch.bfloat16)
+    for _ in range(30):
+        last = train_step(module, opt, batch, ids, LossWeights(), amp_dtype=torch.bfloat16)
+    assert last["total"] < 0.7 * first["total"]
+
+
+def test_learning_rate_halves_every_interval():
+    cfg = _cfg(lr_net=4e-4, lr_interval=10)
+    assert learning_rates(cfg, 9)["net"] == pytest.approx(4e-4)
+    assert learning_rates(cfg, 10)["net"] == pytest.approx(2e-4)
+    assert learning_rates(cfg, 25)["ref"] == pytest.approx(cfg.lr_ref / 4)
+
+
+def test_training_is_deterministic_and_writes_outputs(spheres):
+    sheet, paths, tmp = spheres
+    a = run_training(TINY, _cfg(), sheet, paths, tmp / "a", tmp / "a/resume.pt", "cpu", False)
+    b = run_training(TINY, _cfg(), sheet, paths, tmp / "b", tmp / "b/resume.pt", "cpu", False)
+    drop = ("seconds",)
+    strip = [{k: v for k, v in h.items() if k not in drop} for h in a.history]
+    assert strip == [{k: v for k, v in h.items() if k not in drop} for h in b.history]
+    assert a.pretrain == b.pretrain and a.pretrain_scan == "s0_mouth_open"
+    for f in ("model.pt", "index.json", "losses.csv", "loss.png"):
+        assert (tmp / "a" / f).exists(), f
+    assert not (tmp / "a/resume.pt").exists()
+    table = pd.read_csv(tmp / "a/losses.csv")
+    assert (table["phase"] == "joint").sum() == 4 and (table["phase"] == "pretrain").sum() == 5
+    ck = load_checkpoint(tmp / "a/model.pt")
+    assert ck.epoch == 4 and ck.index.scans == LatentIndex.from_sheet(sheet).scans
+    assert ck.config["model"] == to_mapping(TINY)
+    z_geo, z_col = ck.mean_codes()
+    assert z_geo.shape == (12,) and z_col.shape == (8,)
+    out = ck.model(torch.zeros(5, 3), z_geo, z_col)
+    assert out["sdf"].shape == (5,)
+
+
+def test_killed_training_resumes_to_the_same_losses(spheres):
+    sheet, paths, tmp = spheres
+    cfg = _cfg(epochs=6, precision="auto")
+    full = run_training(TINY, cfg, sheet, paths, tmp / "full", tmp / "full/r.pt", "cpu", False)
+
+    class Killed(Exception):
+        pass
+
+    def kill_at_3(epoch, row):
+        if epoch == 2:  # third epoch done, its checkpoint not due (every 2)
+            raise Killed
+
+    with pytest.raises(Killed):
+        run_training(TINY, cfg, sheet, paths, tmp / "x", tmp / "x/r.pt", "cpu", False, kill_at_3)
+    assert (tmp / "x/r.pt").exists()
+    resumed = run_training(TINY, cfg, sheet, paths, tmp / "x", tmp / "x/r.pt", "cpu", False)
+    assert resumed.resumed_from == 2  # the checkpoint written after two epochs
+    assert len(resumed.history) == 6
+    for h_full, h_res in zip(full.history, resumed.history, strict=True):
+        for term in ("total", "sdf", "color", "landmark"):
+            assert h_res[term] == pytest.approx(h_full[term], rel=1e-5), (h_full["epoch"], term)
+    wa = torch.load(tmp / "full/model.pt", weights_only=False)["model"]
+    wb = torch.load(tmp / "x/model.pt", weights_only=False)["model"]
+    assert all(torch.allclose(wa[k], wb[k], rtol=1e-5, atol=1e-7) for k in wa)
+
+
+def test_changed_config_does_not_resume(spheres):
+    sheet, paths, tmp = spheres
+    cfg = _cfg(epochs=3)
+
+    def stop(epoch, row):
+        if epoch == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_training(TINY, cfg, sheet, paths, tmp / "m", tmp / "m/r.pt", "cpu", False, stop)
+    other = _cfg(epochs=3, lr_net=1e-3)
+    res = run_training(TINY, other, sheet, paths, tmp / "m", tmp / "m/r.pt", "cpu", False)
+    assert res.resumed_from is None
+
+
+def _cli_train(tmp, sheet, paths, out, nproc, cfg):
+    (tmp / "samples").mkdir(exist_ok=True)
+    io.write_sheet(tmp / "scans.tsv", sheet.reset_index(drop=True))
+    conf = tmp / "train.yaml"
+    conf.write_text(yaml.safe_dump({"model": to_mapping(TINY), "train": to_mapping(cfg)}))
+    launcher = [sys.executable, "-m", "torch.distributed.run", "--standalone",
+                f"--nproc-per-node={nproc}"] if nproc > 1 else [sys.executable]  # fmt: skip
+    cmd = launcher + ["-m", "i3dmm.cli", "train", "--sheet", str(tmp / "scans.tsv"),
+                      "--samples", str(tmp / "samples"), "--out", str(out), "--config",
+                      str(conf), "--device", "cpu"]  # fmt: skip
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return torch.load(out / "model.pt", weights_only=False)
+
+
+def test_ddp_two_gloo_processes_match_one_process(spheres):
+    """torchrun with 2 CPU processes: ranks hold identical weights, losses as 1 process."""
+    sheet, paths, tmp = spheres
+    cfg = _cfg(epochs=2, pretrain_steps=2, checkpoint_every=1)
+    one = _cli_train(tmp, sheet, paths, tmp / "one", 1, cfg)
+    two = _cli_train(tmp, sheet, paths, tmp / "two", 2, cfg)
+    assert two["processes"] == 2 and two["ddp_max_weight_diff"] == 0.0
+    for h1, h2 in zip(one["history"], two["history"], strict=True):
+        for term in ("total", "sdf", "color", "deform", "latent", "landmark"):
+            assert h2[term] == pytest.approx(h1[term], rel=1e-4), term
+    for k, v in one["model"].items():
+        assert torch.allclose(v, two["model"][k], rtol=1e-4, atol=1e-6), k
+
+
+def test_training_rejects_bad_config():
+    with pytest.raises(ValueError, match="samples_per_scan"):
+        TrainConfig(samples_per_scan=0).check()
+    with pytest.raises(ValueError, match="precision"):
+        from i3dmm.config import from_mapping
+
+        from_mapping(TrainConfig, {"precision": "fp16"})
+
+
+def test_sheet_without_training_scans_is_rejected(spheres):
+    sheet, _, _ = spheres
+    with pytest.raises(ValueError, match="train"):
+        LatentIndex.from_sheet(sheet.assign(split="test"))
+
+
+_ = Path  # keep import for type hints in helpers

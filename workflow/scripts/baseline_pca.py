@@ -1,0 +1,17 @@
+"""Adapter: PCA model + test preprocessed head -> i3dmm.baselines.pca_baseline -> PLY."""
+
+import numpy as np
+
+from i3dmm import io
+from i3dmm.baselines import PcaModel, pca_baseline
+from i3dmm.config import from_mapping
+from i3dmm.log import setup_logging
+from i3dmm.metrics import EvaluateConfig
+
+log = setup_logging(snakemake.log[0], "baseline_pca")
+cfg = from_mapping(EvaluateConfig, snakemake.params.cfg, prefix="evaluate.")
+model = PcaModel.from_arrays(io.read_npz(snakemake.input.model))
+lm = np.asarray(io.read_json(snakemake.input.landmarks)["landmarks"], dtype=float)
+mesh, fit = pca_baseline(model, io.load_mesh(snakemake.input.head), lm, cfg)
+log.info("ICP mean closest-point distance per iteration: %s", np.round(fit.history, 5).tolist())
+io.write_mesh(snakemake.output.mesh, mesh)

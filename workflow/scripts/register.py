@@ -1,0 +1,16 @@
+"""Adapter: a test scan's lifted landmarks + the training summary -> results/align/{scan}.json."""
+
+from i3dmm.align import AlignConfig
+from i3dmm.config import from_mapping
+from i3dmm.log import setup_logging
+from i3dmm.preprocess import run_register
+
+log = setup_logging(snakemake.log[0], "register")
+cfg = from_mapping(AlignConfig, snakemake.params.cfg, prefix="preprocess.align.")
+run_register(
+    snakemake.wildcards.scan,
+    snakemake.input.landmarks,
+    snakemake.input.summary,
+    cfg,
+    snakemake.output[0],
+)

@@ -1,0 +1,12 @@
+"""Adapter: per-scan metric CSVs -> i3dmm.tables -> reconstruction.csv/.md/.html."""
+
+from i3dmm import io
+from i3dmm.log import setup_logging
+from i3dmm.tables import collect, html, markdown
+
+log = setup_logging(snakemake.log[0], "tables")
+table = collect(io.read_table(p) for p in snakemake.input.metrics)
+io.write_table(snakemake.output.csv, table)
+io.write_text(snakemake.output.md, markdown(table))
+io.write_text(snakemake.output.html, html(table))
+log.info("\n%s", markdown(table))
