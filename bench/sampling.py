@@ -222,7 +222,8 @@ def main() -> None:
             f"mesh-to-sdf: build {t_build:.1f} s ({args.m2s_points} surface points + KD-tree), "
             f"query {len(sub) / t_q:.0f}/s; {n} samples extrapolated {t_est:.1f} s; "
             f"sign agreement {np.mean(np.sign(m2s_sdf) == np.sign(out['sdf'][sub])):.4f}, "
-            f"mean |diff| {np.abs(m2s_sdf - out['sdf'][sub]).mean():.2e}; peak RSS {rss_mb():.0f} MB"
+            f"mean |diff| {np.abs(m2s_sdf - out['sdf'][sub]).mean():.2e}; "
+            f"peak RSS {rss_mb():.0f} MB"
         )
         rows.append(("mesh-to-sdf sample_from_mesh+get_sdf (extrap.)", n, t_est))
 

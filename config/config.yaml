@@ -8,6 +8,38 @@ scans: results/synth/scans.tsv
 synth:
   out: results/synth
   seed: 0
+  # Subjects: training ids s01.., then the unseen test subjects.
+  n_train_subjects: 6
+  n_test_subjects: 2
+  # Expressions of each training subject in its own hairstyle (first = the neutral one), and
+  # of the test subjects (never seen in training).
+  train_expressions: [neutral, mouth_open, smile, frown]
+  test_expressions: [surprise, pucker]
+  # Extra neutral scans of every training subject in these hairstyles.
+  extra_hairstyles: [cap1, cap2]
+  # Every 3rd subject has long hair; odd short-haired training subjects get a neutral long scan.
+  long_every: 3
+  extra_long: true
+  # Mesh and image sizes: vertices per scan (+-10%), texture side, front photo.
+  vertices: 30000
+  texture_size: 1024
+  image_width: 512
+  image_height: 640
+  # Surface noise (mm, along the normal) on skin and in hair.
+  noise_mm: 0.25
+  hair_noise_mm: 1.2
+  # Random rigid pose of each raw scan.
+  max_rotation_deg: 30.0
+  max_translation_mm: 100.0
+  # Landmark noise: 2D detections (px per coordinate) and 3D annotations (mm).
+  face_2d_noise_px: 1.0
+  landmark_noise_mm: 1.0
+  # Fractions of scans in centimetres, with face_3d instead of face_2d, with nothing (detect).
+  cm_fraction: 0.1
+  face_3d_fraction: 0.1
+  detect_fraction: 0.0
+  # Up to this many small disconnected debris pieces per scan.
+  debris: 4
 
 # Landmark lifting and detection (issue 3).
 landmarks:
@@ -31,7 +63,11 @@ preprocess:
   align:
     # Model origin = centroid of the mean face's 8 landmarks + this offset (mm; x left, y up,
     # z forward), near the centre of the head.
-    origin_offset_mm: [0.0, 10.0, -85.0]
+    origin_offset_mm: [0.0, -10.0, -85.0]
+    # Also use the ear landmarks (where visible in both scans of a pair) in the pairwise
+    # Procrustes problems. Off as in the paper: with ears hidden in some scans (long hair) it
+    # made neutral same-head pairs worse on generator data (0.67 vs 0.46 deg mean).
+    use_ears: false
     # Rotation about x (degrees) from the eye/mouth frame to the head's longitudinal axis.
     pitch_deg: 0.0
     # Millimetres per model unit; null = computed from the training heads (rounded up).
@@ -78,11 +114,47 @@ sampling:
   # Base seed; each scan's generator is seeded from (seed, blake2b(scan id)).
   seed: 0
 
-# Networks and latents (issue 5).
-model: {}
+# Networks and latents (issue 5): a CPU demo size (~3.2M weights); paper.yaml has the paper's.
+model:
+  n_frequencies: 6  # NeRF encoding: x and sin/cos(2^k x), k < 6
+  ref_hidden: [256, 256, 256]  # RefNet f_r(x) -> SDF
+  deform_hidden: [512, 512, 512, 512, 512, 512]  # DeformNet f_s(x, z_geo) -> delta
+  deform_latent_in: [3]  # hidden layers that get [z_geo, encoding] again (DeepSDF style)
+  color_hidden: [512, 512, 512, 512, 512, 512]  # ColorNet f_c(x + delta, z_col) -> RGB
+  color_latent_in: [3]
+  geo_id_dim: 64  # latent sizes: z_geo = (geoId, geoEx, geoH), z_col = (colId, colH)
+  geo_ex_dim: 64
+  geo_h_dim: 64
+  col_id_dim: 64
+  col_h_dim: 64
+  weight_norm: true
+  ref_tanh: true
+  latent_init_std: 0.051
 
-# Training (issue 5).
-train: {}
+# Training (issue 5): sized for ~10 minutes on 2 CPU cores (bf16 autocast).
+train:
+  seed: 0
+  epochs: 200  # one epoch visits every training scan once
+  scans_per_batch: 8  # K
+  samples_per_scan: 2048  # S
+  lr_net: 0.0005  # DeformNet + ColorNet
+  lr_latent: 0.001  # latent tables + learnable ear points
+  lr_ref: 0.0001  # RefNet during joint training
+  lr_interval: 80  # multiply all rates by lr_factor every lr_interval epochs
+  lr_factor: 0.5
+  pretrain_steps: 200  # RefNet alone on one mouth-open training scan
+  pretrain_samples: 16384
+  pretrain_lr: 0.0005
+  pretrain_scan: ""  # "" = first training scan with pretrain_expression
+  pretrain_expression: mouth_open
+  checkpoint_every: 20  # resume checkpoint results/model/resume/last.pt
+  latent_ramp_epochs: 100
+  latent_per_sample: true
+  code_bound: 1.0
+  precision: auto  # bf16 autocast with fp32 master weights; fp32 = off
+  threads: 0  # 0 = the rule's threads
+  processes: 1  # > 1: torchrun DDP (gloo on CPU, NCCL on CUDA)
+  loss: {sdf: 1.0, color: 0.25, landmark: 1.0, deform: 0.0001, latent: 0.0001, clamp: 0.1}
 
 # Fitting test scans (issue 6): Adam on z_geo, z_col with the network frozen (i3dmm.fit).
 fit:
@@ -141,5 +213,32 @@ evaluate:
   pca_regularisation: 1.0e-3
   truth: results/synth/truth
 
-# Applications (issue 7).
-apps: {}
+# Applications (issue 7): i3dmm.apps.AppsConfig documents every key.
+apps:
+  texture_pairs: []          # [[A, B], ...]: B's geometry with A's colours; [] = first two test scans
+  annotation_source: ""      # fit carrying the one-shot annotation; "" = first test scan
+  edit_scan: ""              # fit edited for the figures; "" = first test scan
+  edits: ["geo_id:0:2", "col_id:0:2", "hairstyle:long", "cap:cap1"]
+  grid_components: 2         # identity PCs per space in the components figure
+  grid_sigmas: [-2.0, 2.0]
+  n_samples: 6               # random heads (i3dmm sample -n)
+  seed: 0
+  sample_geo_id_std: 0.1     # supplementary recipe: N(0, 0.1), N(0, 0.1), N(0, 0.25)
+  sample_col_id_std: 0.1
+  sample_expression_std: 0.25
+  completion_scans: []       # [] = first test scan
+  completion_radius: 0.5     # face-only scan: samples within this radius of the nose tip (model units)
+  completion_hairstyles: [short, long, cap1, cap2]
+  completion_weight: 1.0     # hairstyle regulariser weight
+  truth: results/synth/truth # generator truth for the evaluation; "" = none
+  region: face               # correspondence evaluation region: face | head
+  max_template_gap_mm: 5.0
+  max_points: 4000
+  image_size: 64             # figure tiles (pixels)
+  distance: 4.2
+  fov_deg: 30.0
+  trace:
+    max_steps: 96
+    epsilon: 0.0005
+    step_scale: 0.9
+    gamma: 0.65

@@ -8,6 +8,38 @@ scans: results/synth/scans.tsv
 synth:
   out: results/synth
   seed: 0
+  # Subjects (the paper: 58 training and 6 test identities, ~50k vertices per scan).
+  n_train_subjects: 58
+  n_test_subjects: 6
+  # Expressions of each training subject in its own hairstyle (first = the neutral one), and
+  # of the test subjects (never seen in training).
+  train_expressions: [neutral, mouth_open, smile, frown, puff, disgust]
+  test_expressions: [surprise, pucker, jaw_left, jaw_right]
+  # Extra neutral scans of every training subject in these hairstyles.
+  extra_hairstyles: [cap1, cap2]
+  # Every 3rd subject has long hair; odd short-haired training subjects get a neutral long scan.
+  long_every: 3
+  extra_long: true
+  # Mesh and image sizes: vertices per scan (+-10%), texture side, front photo.
+  vertices: 50000
+  texture_size: 2048
+  image_width: 512
+  image_height: 640
+  # Surface noise (mm, along the normal) on skin and in hair.
+  noise_mm: 0.25
+  hair_noise_mm: 1.2
+  # Random rigid pose of each raw scan.
+  max_rotation_deg: 30.0
+  max_translation_mm: 100.0
+  # Landmark noise: 2D detections (px per coordinate) and 3D annotations (mm).
+  face_2d_noise_px: 1.0
+  landmark_noise_mm: 1.0
+  # Fractions of scans in centimetres, with face_3d instead of face_2d, with nothing (detect).
+  cm_fraction: 0.1
+  face_3d_fraction: 0.1
+  detect_fraction: 0.0
+  # Up to this many small disconnected debris pieces per scan.
+  debris: 4
 
 # Landmark lifting and detection (issue 3).
 landmarks:
@@ -31,7 +63,11 @@ preprocess:
   align:
     # Model origin = centroid of the mean face's 8 landmarks + this offset (mm; x left, y up,
     # z forward), near the centre of the head.
-    origin_offset_mm: [0.0, 10.0, -85.0]
+    origin_offset_mm: [0.0, -10.0, -85.0]
+    # Also use the ear landmarks (where visible in both scans of a pair) in the pairwise
+    # Procrustes problems. Off as in the paper: with ears hidden in some scans (long hair) it
+    # made neutral same-head pairs worse on generator data (0.67 vs 0.46 deg mean).
+    use_ears: false
     # Rotation about x (degrees) from the eye/mouth frame to the head's longitudinal axis.
     pitch_deg: 0.0
     # Millimetres per model unit; null = computed from the training heads (rounded up).
@@ -170,5 +206,17 @@ evaluate:
   pca_regularisation: 1.0e-3
   truth: results/synth/truth
 
-# Applications (issue 7).
-apps: {}
+# Applications (issue 7). The paper gives the sampling recipe and the gamma; figure sizes are ours.
+apps:
+  grid_components: 3
+  grid_sigmas: [-3.0, -1.5, 0.0, 1.5, 3.0]
+  n_samples: 20
+  sample_geo_id_std: 0.1
+  sample_col_id_std: 0.1
+  sample_expression_std: 0.25
+  max_points: 20000
+  image_size: 512
+  trace:
+    max_steps: 128
+    epsilon: 0.0002
+    gamma: 0.65

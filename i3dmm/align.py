@@ -34,7 +34,10 @@ class AlignConfig:
 
     #: Offset (mm) of the model origin from the mean face's landmark centroid, in the
     #: canonical axes (x left, y up, z forward): puts the origin near the head's centre.
-    origin_offset_mm: tuple[float, float, float] = (0.0, 10.0, -85.0)
+    origin_offset_mm: tuple[float, float, float] = (0.0, -10.0, -85.0)
+    #: Also use the ear landmarks (where visible in both scans of a pair) in the pairwise
+    #: Procrustes problems; the paper uses the 8 face landmarks only.
+    use_ears: bool = False
     #: Rotation (degrees) about x applied after the eye/mouth frame, so that y follows the
     #: head's longitudinal axis rather than the face plane (positive tilts the face up).
     pitch_deg: float = 0.0
@@ -101,15 +104,21 @@ def procrustes(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 
 
 def pairwise_procrustes(faces: np.ndarray) -> np.ndarray:
-    """All pairwise rigid fits: faces (n, K, 3) -> T (n, n, 4, 4), T[i, j] maps j onto i."""
+    """All pairwise rigid fits: faces (n, K, 3) -> T (n, n, 4, 4), T[i, j] maps j onto i.
+
+    Each pair uses the landmarks finite in both scans (NaN rows, e.g. covered ears, are
+    skipped); at least three must be shared.
+    """
     faces = np.asarray(faces, dtype=np.float64)
     if faces.ndim != 3 or faces.shape[2] != 3 or len(faces) < 1:
         raise ValueError(f"faces must have shape (n, K, 3), got {faces.shape}")
     n = len(faces)
+    seen = np.isfinite(faces).all(axis=2)
     T = np.tile(np.eye(4), (n, n, 1, 1))
     for i in range(n):
         for j in range(i + 1, n):
-            T[i, j] = procrustes(faces[j], faces[i])
+            both = seen[i] & seen[j]
+            T[i, j] = procrustes(faces[j, both], faces[i, both])
             T[j, i] = np.linalg.inv(T[i, j])
     return T
 
@@ -199,47 +208,65 @@ class Alignment:
 def align_faces(
     faces: np.ndarray, cfg: AlignConfig, method: str = "sync", reference: int = 0
 ) -> Alignment:
-    """Rigidly align n faces (n, 8, 3) mm into the canonical frame.
+    """Rigidly align n scans' landmarks into the canonical frame.
 
-    ``method`` "sync" (transformation synchronisation) or "chain" (pairwise fits to scan
-    ``reference``, the baseline). The mean face is refined by one Procrustes step of every
-    face onto it, which keeps the result reference-free.
+    faces (n, 8, 3) face landmarks or (n, 16, 3) all landmarks (NaN rows for covered ears;
+    ears are used when ``cfg.use_ears``), mm. ``method`` "sync" (transformation
+    synchronisation) or "chain" (pairwise fits to scan ``reference``, the baseline). The gauge
+    and the residuals use the 8 face landmarks.
     """
     faces = np.asarray(faces, dtype=np.float64)
-    if faces.ndim != 3 or faces.shape[1:] != (8, 3) or len(faces) < 1:
-        raise ValueError(f"faces must have shape (n, 8, 3), got {faces.shape}")
-    if not np.all(np.isfinite(faces)):
-        raise ValueError("faces must be finite")
+    if faces.ndim != 3 or faces.shape[1] not in (8, 16) or faces.shape[2] != 3 or not len(faces):
+        raise ValueError(f"faces must have shape (n, 8 or 16, 3), got {faces.shape}")
+    if not np.all(np.isfinite(faces[:, :8])):
+        raise ValueError("faces: the 8 face landmarks must be finite")
     if method not in ("sync", "chain"):
         raise ValueError(f"method must be 'sync' or 'chain', got {method!r}")
-    T = pairwise_procrustes(faces)
+    used = faces if cfg.use_ears else faces[:, :8]
+    T = pairwise_procrustes(used)
     A = synchronise(T) if method == "sync" else chain_to_reference(T, reference)
-    aligned = np.stack([apply(A[i], faces[i]) for i in range(len(faces))])
+    face = faces[:, :8]
+    aligned = np.stack([apply(A[i], face[i]) for i in range(len(face))])
     G = canonical_gauge(aligned.mean(axis=0), cfg.origin_offset_mm, cfg.pitch_deg)
     A = np.einsum("ab,nbc->nac", G, A)
-    aligned = np.stack([apply(A[i], faces[i]) for i in range(len(faces))])
+    aligned = np.stack([apply(A[i], face[i]) for i in range(len(face))])
     mean = aligned.mean(axis=0)
     res = np.sqrt(((aligned - mean) ** 2).sum(axis=2).mean(axis=1))
     return Alignment(transforms=A, mean_face=mean, residual_mm=res)
 
 
-def register_face(face: np.ndarray, mean_face: np.ndarray) -> tuple[np.ndarray, float]:
-    """Align one (8, 3) face onto the canonical mean face: ((4, 4) transform, RMS mm)."""
-    T = procrustes(face, mean_face)
-    res = float(np.sqrt(((apply(T, face) - mean_face) ** 2).sum(axis=1).mean()))
-    return T, res
+def register_face(face: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, float]:
+    """Align one scan's landmarks onto the canonical mean ones: ((4, 4), face RMS mm).
+
+    face and mean (K, 3) with K = 8 or 16; rows NaN in either are skipped.
+    """
+    face = np.asarray(face, dtype=np.float64)
+    mean = np.asarray(mean, dtype=np.float64)
+    both = np.isfinite(face).all(axis=1) & np.isfinite(mean).all(axis=1)
+    T = procrustes(face[both], mean[both])
+    d = apply(T, face[:8]) - mean[:8]
+    return T, float(np.sqrt((d**2).sum(axis=1).mean()))
 
 
-def relative_error(A_i: np.ndarray, A_j: np.ndarray, B_i: np.ndarray, B_j: np.ndarray):
-    """Gauge-free error of relative pose A_j^-1 A_i vs B_j^-1 B_i: (degrees, mm at origin).
+def relative_error(
+    A_i: np.ndarray,
+    A_j: np.ndarray,
+    B_i: np.ndarray,
+    B_j: np.ndarray,
+    at: np.ndarray | None = None,
+) -> tuple[float, float]:
+    """Gauge-free error of the relative pose A_j^-1 A_i against B_j^-1 B_i: (degrees, mm).
 
-    The translation error is measured at the origin of frame i.
+    The translation error is the distance between the two relative poses' images of the
+    point ``at`` (3,) of frame i (default: its origin; pass a point on the head so that the
+    rotation error's lever arm is realistic).
     """
     rel_a = np.linalg.inv(A_j) @ A_i
     rel_b = np.linalg.inv(B_j) @ B_i
     D = np.linalg.inv(rel_b) @ rel_a
     cos = np.clip((np.trace(D[:3, :3]) - 1) / 2, -1.0, 1.0)
-    return math.degrees(math.acos(cos)), float(np.linalg.norm(rel_a[:3, 3] - rel_b[:3, 3]))
+    p = np.zeros(3) if at is None else np.asarray(at, dtype=np.float64).reshape(3)
+    return math.degrees(math.acos(cos)), float(np.linalg.norm(apply(rel_a, p) - apply(rel_b, p)))
 
 
 def transform_change(old: np.ndarray, new: np.ndarray, points: np.ndarray) -> tuple[float, float]:

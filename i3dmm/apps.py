@@ -48,7 +48,7 @@ class AppsConfig:
     #: Principal components per identity space shown in the components figure ...
     grid_components: int = 2
     #: ... at these multiples of their standard deviation.
-    grid_sigmas: tuple[float, ...] = (-2.0, 0.0, 2.0)
+    grid_sigmas: tuple[float, ...] = (-2.0, 2.0)
     #: Random heads written by the ``apps`` target (and the default of ``i3dmm sample -n``).
     n_samples: int = 6
     #: Seed of the random heads.
@@ -75,7 +75,7 @@ class AppsConfig:
     #: Fit vertices used per source in the correspondence evaluation (subsampled, seeded).
     max_points: int = 4000
     #: Square image size (pixels) of the figures' tiles, camera distance and field of view.
-    image_size: int = 96
+    image_size: int = 64
     distance: float = 4.2
     fov_deg: float = 30.0
     #: Sphere tracing and shading.
@@ -424,9 +424,7 @@ def hairstyle_regularizer(space: LatentSpace, hairstyle: str, weight: float):
     def code_loss(z_geo: torch.Tensor, z_col: torch.Tensor) -> torch.Tensor:
         gh = z_geo[..., a + b :]
         ch = z_col[..., d:]
-        return weight * (
-            (gh - h.to(gh)).square().sum(-1) + (ch - c.to(ch)).square().sum(-1)
-        ).mean()
+        return weight * ((gh - h.to(gh)).square().sum(-1) + (ch - c.to(ch)).square().sum(-1)).mean()
 
     return code_loss
 
@@ -438,3 +436,373 @@ def completion_start(space: LatentSpace, z_geo_mean, z_col_mean, hairstyle: str)
     parts["col_h"] = space.row("col_h", color_hairstyle(hairstyle))
     zg, zc = space.join(parts)
     return torch.as_tensor(zg), torch.as_tensor(zc)
+
+
+# ---------------------------------------------------------------------------------------------
+# Whole steps on files (workflow scripts and the CLI call these)
+
+
+def _load(model_path, device):
+    from i3dmm.train import load_checkpoint
+
+    return load_checkpoint(model_path, device)
+
+
+def _codes(path) -> tuple[torch.Tensor, torch.Tensor]:
+    from i3dmm import io
+
+    return fit_codes(io.load_torch(path))
+
+
+def run_texture_transfer(
+    model_path, fit_a: dict, fit_b: dict, out_png, out_mesh, cfg: AppsConfig, device="cpu"
+) -> None:
+    """Texture transfer A -> B: figure (sphere traced) and B's fit mesh with A's colours.
+
+    ``fit_a``/``fit_b`` hold the paths ``latents`` and ``mesh`` of the two fits."""
+    from i3dmm import io
+
+    ckpt = _load(model_path, device)
+    za, zb = _codes(fit_a["latents"]), _codes(fit_b["latents"])
+    io.write_image(out_png, texture_transfer_figure(ckpt.model, za, zb, cfg, device))
+    mesh_a, mesh_b = io.load_mesh(fit_a["mesh"]), io.load_mesh(fit_b["mesh"])
+    io.write_mesh(out_mesh, texture_transfer_mesh(ckpt.model, mesh_a, za[0], mesh_b, zb[0]))
+
+
+def _scan_inputs(paths: dict):
+    """Fit codes, fit mesh, transform, model-frame landmarks and raw mesh of one scan."""
+    from i3dmm import io
+
+    transform = io.read_json(paths["transform"])
+    raw = io.load_mesh(paths["raw"])
+    return {
+        "codes": _codes(paths["latents"]),
+        "mesh": io.load_mesh(paths["mesh"]),
+        "transform": transform,
+        "landmarks": nan_rows(io.read_json(paths["landmarks"])["landmarks"]),
+        "raw": raw,
+        "raw_model": raw_in_model_frame(raw, transform),
+    }
+
+
+def run_correspondence(
+    model_path, scans: dict[str, dict], out_table, out_png, out_json, cfg: AppsConfig, device="cpu"
+) -> dict:
+    """Correspondence evaluation of the fits of ``scans`` (scan -> paths ``latents``, ``mesh``,
+    ``transform``, ``landmarks`` (preprocessed), ``raw`` (raw mesh), ``truth`` (truth npz)).
+    Writes the pair table, the error histogram and a summary; returns the summary."""
+    from i3dmm import io
+
+    ckpt = _load(model_path, device)
+    frames = {}
+    for scan, paths in scans.items():
+        s = _scan_inputs(paths)
+        frames[scan] = fit_frame(
+            ckpt.model,
+            s["codes"][0],
+            s["mesh"],
+            s["raw_model"],
+            np.asarray(s["raw"].faces),
+            io.read_npz(paths["truth"])["template_points"],
+            s["landmarks"],
+            float(s["transform"]["mm_per_unit"]),
+            cfg,
+        )
+    table, errors = correspondence_evaluation(frames, cfg)
+    io.write_table(out_table, table)
+    io.save_figure(out_png, cr.error_histogram({f"i3DMM ({cfg.region})": errors}))
+    diag = table[table.source == table.target]
+    summary = {
+        "region": cfg.region,
+        "scans": list(scans),
+        "cross": cr.error_summary(errors),
+        "identity_mean_mm": float(diag["mean_mm"].mean()) if len(diag) else float("nan"),
+    }
+    io.write_json(out_json, summary)
+    log.info("correspondence errors: %s", summary)
+    return summary
+
+
+def run_annotation(
+    model_path,
+    source: str,
+    scans: dict[str, dict],
+    truths: dict[str, str],
+    out_meshes: dict[str, str],
+    out_png,
+    out_table,
+    cfg: AppsConfig,
+    device="cpu",
+) -> pd.DataFrame:
+    """One-shot annotation transfer from ``source`` to every scan of ``scans`` (paths as in
+    :func:`run_correspondence`, the source included). Writes each raw scan coloured by its
+    transferred labels (``out_meshes`` scan -> PLY), a figure of the source fit and the
+    labelled raw scans, and the landmark errors against ``truths`` (scan -> truth JSON; may be
+    empty). Returns the landmark error table."""
+    from i3dmm import io
+    from i3dmm.render import draw_points, front_camera, render_mesh, tile_images
+
+    if source not in scans:
+        raise ValueError(f"annotation source {source!r} is not among the fitted scans")
+    ckpt = _load(model_path, device)
+    src = _scan_inputs(scans[source])
+    labels, ref, lm_ref = annotate_source(
+        ckpt.model, src["codes"][0], src["mesh"], src["landmarks"]
+    )
+    size = 2 * cfg.image_size
+    tiles = [_labelled(_mesh_view(labelled_mesh(src["mesh"], labels), size), f"{source} (drawn)")]
+    tables = []
+    for scan, paths in scans.items():
+        s = src if scan == source else _scan_inputs(paths)
+        ann = annotate_target(
+            ckpt.model, s["codes"][0], s["mesh"], s["raw_model"], labels, ref, lm_ref
+        )
+        raw_labelled = labelled_mesh(s["raw"], ann.raw_labels)
+        io.write_mesh(out_meshes[scan], raw_labelled)
+        cam = front_camera(raw_labelled, None, size, size)
+        img = render_mesh(raw_labelled, cam, size, size).image()
+        lm_raw = cr.apply_transform(
+            np.linalg.inv(np.asarray(s["transform"]["matrix"])), ann.landmarks_model
+        )
+        ok = np.isfinite(lm_raw).all(axis=1)
+        img = draw_points(img, cam.project(lm_raw[ok]), color=(255, 255, 0), radius=2.5)
+        tiles.append(_labelled(img, scan))
+        if scan in truths:
+            tables.append(
+                landmark_errors(
+                    scan, ann.landmarks_model, io.read_json(truths[scan]), s["transform"]
+                )
+            )
+    io.write_image(out_png, tile_images(tiles, cols=min(len(tiles), 4)))
+    table = (
+        pd.concat(tables, ignore_index=True)
+        if tables
+        else pd.DataFrame(columns=["scan", "landmark", "error_mm"])
+    )
+    table.insert(0, "source", source)
+    io.write_table(out_table, table)
+    if len(table):
+        cross = table[table.scan != source]
+        log.info(
+            "landmark transfer error: mean %.2f mm, median %.2f mm over %d landmarks",
+            cross.error_mm.mean(),
+            cross.error_mm.median(),
+            len(cross),
+        )
+    return table
+
+
+def _mesh_view(mesh, size: int) -> np.ndarray:
+    """Front ray-cast view of a model-frame mesh (looking along -z), (size, size, 3) uint8."""
+    from i3dmm.render import render_mesh
+
+    cam = orbit_camera(0.0, 0.0, 4.2, 30.0, size, size)
+    return render_mesh(mesh, cam, size, size).image()
+
+
+def run_components(model_path, latents_path, out_png, cfg: AppsConfig, device="cpu") -> None:
+    """The principal components figure around one fitted scan."""
+    from i3dmm import io
+
+    ckpt = _load(model_path, device)
+    zg, zc = _codes(latents_path)
+    io.write_image(out_png, components_figure(ckpt, zg.numpy(), zc.numpy(), cfg, device))
+
+
+def run_edits(
+    model_path,
+    latents_path,
+    specs: list[str],
+    out_meshes: list[str],
+    out_png,
+    cfg: AppsConfig,
+    extract_cfg,
+    device="cpu",
+) -> None:
+    """Each edit of ``specs`` applied (alone) to a fitted scan -> a coloured mesh (model frame)
+    per edit, and a figure: the fit, then every edit (colour and geometry renders)."""
+    from i3dmm import io
+    from i3dmm.extract import extract_model_mesh
+    from i3dmm.render import tile_images
+
+    if len(specs) != len(out_meshes):
+        raise ValueError("one output mesh per edit is needed")
+    ckpt = _load(model_path, device)
+    space = latent_space_from_checkpoint(ckpt)
+    zg, zc = _codes(latents_path)
+    geo, col = render_codes(ckpt.model, zg, zc, cfg, yaw_deg=20, device=device)
+    tiles = [[_labelled(col, "fit"), geo]]
+    for spec, out in zip(specs, out_meshes, strict=True):
+        g, c = edit_fit(space, zg, zc, [spec])
+        mesh, _ = extract_model_mesh(ckpt.model, g, c, extract_cfg, device)
+        io.write_mesh(out, mesh)
+        geo, col = render_codes(ckpt.model, g, c, cfg, yaw_deg=20, device=device)
+        tiles.append([_labelled(col, spec), geo])
+    io.write_image(out_png, tile_images([t[0] for t in tiles] + [t[1] for t in tiles], len(tiles)))
+
+
+def run_sampling(
+    model_path,
+    n: int,
+    seed: int,
+    out_meshes: list[str],
+    out_png,
+    out_codes,
+    cfg: AppsConfig,
+    extract_cfg,
+    device="cpu",
+) -> list[dict]:
+    """``n`` random heads -> a coloured mesh each (``out_meshes``, may be empty), a figure and
+    the codes (npz: z_geo (n, Dg), z_col (n, Dc), hairstyle (n,))."""
+    from i3dmm import io
+    from i3dmm.extract import extract_model_mesh
+
+    if out_meshes and len(out_meshes) != n:
+        raise ValueError(f"{len(out_meshes)} output meshes for {n} samples")
+    ckpt = _load(model_path, device)
+    heads = random_heads(ckpt, n, seed, cfg)
+    for h, out in zip(heads, out_meshes, strict=False):
+        mesh, _ = extract_model_mesh(
+            ckpt.model,
+            torch.as_tensor(h["z_geo"]),
+            torch.as_tensor(h["z_col"]),
+            extract_cfg,
+            device,
+        )
+        io.write_mesh(out, mesh)
+    if n:
+        io.write_image(out_png, samples_figure(ckpt, heads, cfg, device))
+    io.write_npz(
+        out_codes,
+        z_geo=np.stack([h["z_geo"] for h in heads]) if heads else np.zeros((0, 0), np.float32),
+        z_col=np.stack([h["z_col"] for h in heads]) if heads else np.zeros((0, 0), np.float32),
+        hairstyle=np.array([h["hairstyle"] for h in heads]),
+    )
+    return heads
+
+
+def completion_supported() -> bool:
+    """Whether :func:`i3dmm.fit.fit_latents` takes the ``code_loss`` hook completion needs."""
+    import inspect
+
+    from i3dmm.fit import fit_latents
+
+    return "code_loss" in inspect.signature(fit_latents).parameters
+
+
+def run_completion(
+    model_path,
+    samples_path,
+    hairstyle: str,
+    out_mesh,
+    out_latents,
+    cfg: AppsConfig,
+    fit_cfg,
+    extract_cfg,
+    device="cpu",
+) -> None:
+    """Complete a face-only scan with ``hairstyle``: fit the codes to the samples near the
+    nose tip with the hairstyle regulariser (start: mean codes with the hairstyle's parts),
+    then extract the coloured head (model frame)."""
+    from i3dmm import io
+    from i3dmm.config import from_mapping
+    from i3dmm.extract import extract_model_mesh
+    from i3dmm.fit import fit_latents
+    from i3dmm.train import TrainConfig
+
+    if not completion_supported():
+        raise ValueError("i3dmm.fit.fit_latents lacks the code_loss hook needed for completion")
+    ckpt = _load(model_path, device)
+    space = latent_space_from_checkpoint(ckpt)
+    face = face_only(io.read_npz(samples_path), cfg.completion_radius)
+    zg_mean, zc_mean = ckpt.mean_codes()
+    zg0, zc0 = completion_start(space, zg_mean.cpu().numpy(), zc_mean.cpu().numpy(), hairstyle)
+    train_cfg = from_mapping(TrainConfig, ckpt.config.get("train", {}))
+    per_sample = 1.0 / min(fit_cfg.samples_per_step, len(face["points"]))
+    result = fit_latents(
+        ckpt.model,
+        face["points"],
+        face["sdf"],
+        face["rgb"],
+        zg0,
+        zc0,
+        fit_cfg,
+        train_cfg.loss,
+        device=device,
+        latent_scale=per_sample if train_cfg.latent_per_sample else 1.0,
+        code_loss=hairstyle_regularizer(space, hairstyle, cfg.completion_weight),
+    )
+    log.info(
+        "completion %s: %d face samples, %.1f s", hairstyle, len(face["points"]), result.seconds
+    )
+    io.save_torch(
+        out_latents,
+        {
+            "z_geo": result.z_geo,
+            "z_col": result.z_col,
+            "hairstyle": hairstyle,
+            "history": result.history,
+        },
+    )
+    mesh, _ = extract_model_mesh(ckpt.model, result.z_geo, result.z_col, extract_cfg, device)
+    io.write_mesh(out_mesh, mesh)
+
+
+def run_completion_figure(
+    model_path,
+    head_path,
+    landmarks_path,
+    latents: dict[str, str],
+    out_png,
+    cfg: AppsConfig,
+    device="cpu",
+) -> None:
+    """Figure of a completion: the face-only input (head cut to the sphere around the nose
+    tip), then each hairstyle's completion (colour and geometry, sphere traced)."""
+    from i3dmm import io
+    from i3dmm.render import tile_images
+
+    ckpt = _load(model_path, device)
+    head = io.load_mesh(head_path)
+    nose = nan_rows(io.read_json(landmarks_path)["landmarks"])[NOSE_TIP]
+    near = np.linalg.norm(np.asarray(head.vertices) - nose, axis=1) < cfg.completion_radius
+    face = head.submesh([np.flatnonzero(near[head.faces].all(axis=1))], append=True)
+    s = cfg.image_size
+    cols = [_labelled(_mesh_view(face, s), "face input")]
+    geos = [np.full((s, s, 3), 255, np.uint8)]
+    for hair, path in latents.items():
+        zg, zc = _codes(path)
+        geo, col = render_codes(ckpt.model, zg, zc, cfg, yaw_deg=30, device=device)
+        cols.append(_labelled(col, hair))
+        geos.append(geo)
+    io.write_image(out_png, tile_images(cols + geos, cols=len(cols)))
+
+
+def run_edit(
+    model_path,
+    latents_path,
+    specs: list[str],
+    out_mesh,
+    cfg: AppsConfig,
+    extract_cfg,
+    out_png=None,
+    device="cpu",
+) -> None:
+    """``i3dmm edit``: all ``specs`` applied in turn to one fitted scan -> one coloured mesh
+    (model frame), and optionally a before/after render (colour over geometry)."""
+    from i3dmm import io
+    from i3dmm.extract import extract_model_mesh
+    from i3dmm.render import tile_images
+
+    if not specs:
+        raise ValueError("specs must name at least one edit")
+    ckpt = _load(model_path, device)
+    zg, zc = _codes(latents_path)
+    g, c = edit_fit(latent_space_from_checkpoint(ckpt), zg, zc, list(specs))
+    mesh, _ = extract_model_mesh(ckpt.model, g, c, extract_cfg, device)
+    io.write_mesh(out_mesh, mesh)
+    if out_png:
+        before = render_codes(ckpt.model, zg, zc, cfg, yaw_deg=20, device=device)
+        after = render_codes(ckpt.model, g, c, cfg, yaw_deg=20, device=device)
+        tiles = [before[1], _labelled(after[1], " ".join(specs)), before[0], after[0]]
+        io.write_image(out_png, tile_images(tiles, cols=2))

@@ -40,6 +40,63 @@ def _train(args: argparse.Namespace) -> None:
     run_training(model_cfg, train_cfg, sheet, samples, out, resume, device=args.device)
 
 
+def _apps_configs(path: str | None):
+    """AppsConfig and ExtractConfig from a config YAML (defaults without one)."""
+    from i3dmm.apps import AppsConfig
+    from i3dmm.extract import ExtractConfig
+
+    cfg = load_yaml(path) if path else {}
+    return (
+        from_mapping(AppsConfig, cfg.get("apps"), prefix="apps."),
+        from_mapping(ExtractConfig, cfg.get("extract"), prefix="extract."),
+    )
+
+
+def _device(name: str | None) -> str:
+    from i3dmm.fit import pick_device
+
+    return name or pick_device()
+
+
+def _edit(args: argparse.Namespace) -> None:
+    from i3dmm.apps import run_edit
+
+    apps_cfg, extract_cfg = _apps_configs(args.config)
+    run_edit(
+        args.model,
+        args.latents,
+        args.edit,
+        args.out,
+        apps_cfg,
+        extract_cfg,
+        out_png=args.png,
+        device=_device(args.device),
+    )
+    print(f"wrote {args.out}")
+
+
+def _sample(args: argparse.Namespace) -> None:
+    from i3dmm.apps import run_sampling
+
+    apps_cfg, extract_cfg = _apps_configs(args.config)
+    n = apps_cfg.n_samples if args.n is None else args.n
+    seed = apps_cfg.seed if args.seed is None else args.seed
+    out = Path(args.out)
+    meshes = [] if args.no_meshes else [str(out / f"sample_{k}.ply") for k in range(n)]
+    run_sampling(
+        args.model,
+        n,
+        seed,
+        meshes,
+        out / "samples.png",
+        out / "codes.npz",
+        apps_cfg,
+        extract_cfg,
+        _device(args.device),
+    )
+    print(f"wrote {n} random heads to {out}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="i3dmm", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -63,6 +120,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", help="cpu or cuda (default: cuda if available)")
     p.add_argument("--log", help="log file")
     p.set_defaults(func=_train)
+
+    p = sub.add_parser(
+        "edit",
+        help="semantic edit of a fitted scan (e.g. geo_id:0:2, expression:E, hairstyle:long, "
+        "cap:cap1) -> mesh",
+    )
+    p.add_argument("--model", required=True, help="results/model/model.pt")
+    p.add_argument("--latents", required=True, help="a fit's latents.pt")
+    p.add_argument(
+        "--edit",
+        action="append",
+        required=True,
+        help="KIND:ARGS; repeat to combine (see i3dmm.edit)",
+    )
+    p.add_argument("--out", required=True, help="output mesh (PLY, model frame)")
+    p.add_argument("--png", help="also write a before/after render")
+    p.add_argument("--config", help="config YAML with 'apps' and 'extract' sections")
+    p.add_argument("--device", help="cpu or cuda (default: cuda if available)")
+    p.set_defaults(func=_edit)
+
+    p = sub.add_parser("sample", help="random heads from the latent PCA (supplementary recipe)")
+    p.add_argument("--model", required=True, help="results/model/model.pt")
+    p.add_argument("-n", type=int, help="number of heads (default apps.n_samples)")
+    p.add_argument("--seed", type=int, help="default apps.seed")
+    p.add_argument("--out", required=True, help="folder: sample_K.ply, samples.png, codes.npz")
+    p.add_argument("--no-meshes", action="store_true", help="codes and figure only")
+    p.add_argument("--config", help="config YAML with 'apps' and 'extract' sections")
+    p.add_argument("--device", help="cpu or cuda (default: cuda if available)")
+    p.set_defaults(func=_sample)
 
     return parser
 

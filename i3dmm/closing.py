@@ -261,9 +261,7 @@ def check_closed(scan: str, mesh) -> None:
         raise ScanError(scan, f"closed head has non-positive volume {mesh.volume:.3g}")
 
 
-def normalise(
-    scan: str, vertices_mm: np.ndarray, mm_per_unit: float
-) -> np.ndarray:
+def normalise(scan: str, vertices_mm: np.ndarray, mm_per_unit: float) -> np.ndarray:
     """Canonical-frame mm (V, 3) -> model units; raises :class:`ScanError` outside [-1, 1]^3."""
     if not mm_per_unit > 0:
         raise ValueError(f"mm_per_unit must be > 0, got {mm_per_unit}")

@@ -13,8 +13,8 @@ neighbours (KD tree). On top of that:
   point (the truth interpolated at its closest point on the raw scan). A point ``p`` of fit A
   is transferred to fit B (``q``); its ground-truth position on fit B is the vertex of B whose
   template point is nearest ``p``'s template point (the supplementary's "ground truth
-  annotation" found by closest points). The error is ``|q - gt|`` in millimetres. A fit transferred to itself has
-  error 0;
+  annotation" found by closest points). The error is ``|q - gt|`` in millimetres. A fit
+  transferred to itself has error 0;
 - one-shot annotation transfer: per-vertex labels and landmarks on one fit -> reference space
   -> every other fit -> the raw scans by nearest point.
 
@@ -39,9 +39,7 @@ def _points(name: str, x: np.ndarray) -> np.ndarray:
 
 
 @torch.no_grad()
-def to_reference(
-    model, z_geo: torch.Tensor, points: np.ndarray, batch: int = 65536
-) -> np.ndarray:
+def to_reference(model, z_geo: torch.Tensor, points: np.ndarray, batch: int = 65536) -> np.ndarray:
     """Model-frame points of one fit -> reference space: ``x + delta(x, z_geo)``.
 
     ``points`` (N, 3), ``z_geo`` (Dg,) -> (N, 3) float64. Runs on the model's device.

@@ -271,7 +271,11 @@ def sample_codes(
     recipe.check()
     rng = np.random.default_rng(seed)
     pcas = {k: space.pca(k) for k in ("geo_id", "col_id", "geo_ex")}
-    stds = {"geo_id": recipe.geo_id_std, "col_id": recipe.col_id_std, "geo_ex": recipe.expression_std}
+    stds = {
+        "geo_id": recipe.geo_id_std,
+        "col_id": recipe.col_id_std,
+        "geo_ex": recipe.expression_std,
+    }
     out = []
     for _ in range(n):
         parts = {}

@@ -136,8 +136,7 @@ def run_align(
     if len(scans) < 2:
         raise ValueError(f"alignment needs at least 2 training scans, got {len(scans)}")
     lifted = [read_lifted(s, p) for s, p in zip(scans, lifted_paths, strict=True)]
-    faces = np.stack([lm[:8] for lm, _ in lifted])
-    al = align_faces(faces, cfg)
+    al = align_faces(np.stack([lm for lm, _ in lifted]), cfg)
     reach = 0.0
     for (_, unit_mm), path, T in zip(lifted, cropped_paths, al.transforms, strict=True):
         v = io.load_mesh(path).vertices * unit_mm
@@ -174,9 +173,9 @@ def run_align(
 def run_register(scan: str, lifted_path: PathLike, summary_path: PathLike, cfg, out) -> float:
     """Align one (test) scan onto the training mean face; returns its residual (mm)."""
     summary = io.read_json(summary_path)
-    mean_face = np.asarray(summary["mean_landmarks"][:8], dtype=float)
+    mean = np.array(summary["mean_landmarks"], dtype=float)
     lm, unit_mm = read_lifted(scan, lifted_path)
-    T, res = register_face(lm[:8], mean_face)
+    T, res = register_face(lm if cfg.use_ears else lm[:8], mean if cfg.use_ears else mean[:8])
     kept = _write_record(out, _record(scan, T, unit_mm, summary["mm_per_unit"]), lm / unit_mm, cfg)
     log.info("%s: registered, residual %.3f mm%s", scan, res, " (kept previous)" if kept else "")
     return res

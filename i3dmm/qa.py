@@ -29,6 +29,7 @@ class QAConfig:
         if self.cols < 1:
             raise ValueError("preprocess.qa.cols must be >= 1")
 
+
 #: Landmark dot colours: face red, left ear green, right ear blue.
 _DOT = {"face": (230, 30, 30), "left": (30, 180, 30), "right": (30, 60, 230)}
 

@@ -107,9 +107,11 @@ def sample_texture(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     y1 = np.minimum(y0 + 1, h - 1)
     fx = (x - x0)[:, None]
     fy = (y - y0)[:, None]
-    img = image.astype(np.float64)
-    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
-    bot = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
+    def tex(yy, xx):
+        return image[yy, xx].astype(np.float64)
+
+    top = tex(y0, x0) * (1 - fx) + tex(y0, x1) * fx
+    bot = tex(y1, x0) * (1 - fx) + tex(y1, x1) * fx
     return top * (1 - fy) + bot * fy
 
 
@@ -152,6 +154,21 @@ def surface_colors(
     return np.broadcast_to(np.asarray(default, dtype=np.float64), (len(triangle), 3)).copy()
 
 
+def pixel_rays(camera: Camera, width: int, height: int) -> np.ndarray:
+    """Unit world directions (H * W, 3) of the rays through every pixel centre, row-major.
+
+    The same as ``camera.rays`` for a pixel grid, computed without (N, 3) matrix products.
+    """
+    K, R = camera.K, camera.R
+    x = (np.arange(width, dtype=np.float64) - K[0, 2])[None, :]
+    y = (np.arange(height, dtype=np.float64) - K[1, 2])[:, None]
+    cy = np.broadcast_to(y / K[1, 1], (height, width)).ravel()
+    cx = np.broadcast_to((x - K[0, 1] * y / K[1, 1]) / K[0, 0], (height, width)).ravel()
+    d = cx[:, None] * R[0] + cy[:, None] * R[1] + R[2]
+    d /= np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
+    return d
+
+
 def render_mesh(
     mesh,
     camera: Camera,
@@ -181,24 +198,24 @@ def render_mesh(
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(faces))
 
-    jj, ii = np.meshgrid(np.arange(width), np.arange(height))
-    pix = np.stack([jj.ravel(), ii.ravel()], axis=1).astype(np.float64)
-    origins, dirs = camera.rays(pix)
-    rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
+    dirs = pixel_rays(camera, width, height)
+    rays = np.empty((len(dirs), 6), dtype=np.float32)
+    rays[:, :3] = camera.center()
+    rays[:, 3:] = dirs
     ans = scene.cast_rays(o3d.core.Tensor(rays))
     t_hit = ans["t_hit"].numpy().astype(np.float64)
     tri = ans["primitive_ids"].numpy().astype(np.int64)
     hit = np.isfinite(t_hit)
     tri[~hit] = -1
     buv = ans["primitive_uvs"].numpy().astype(np.float64)
-    bary = np.zeros((len(pix), 3))
+    bary = np.zeros((len(dirs), 3))
     bary[:, 1] = buv[:, 0]
     bary[:, 2] = buv[:, 1]
     bary[:, 0] = 1.0 - buv[:, 0] - buv[:, 1]
     bary[~hit] = 0.0
 
     n = hit.sum()
-    rgb = np.empty((len(pix), 3))
+    rgb = np.empty((len(dirs), 3))
     rgb[:] = np.asarray(background, dtype=np.float64)
     albedo = rgb.copy()
     if n:
@@ -219,7 +236,7 @@ def render_mesh(
         albedo[hit] = col
         rgb[hit] = col * (ambient + (1.0 - ambient) * lam)
     fwd = camera.R[2]
-    depth = np.full(len(pix), np.inf)
+    depth = np.full(len(dirs), np.inf)
     depth[hit] = t_hit[hit] * (dirs[hit] @ fwd)
     shape = (height, width)
     return Render(
@@ -331,22 +348,27 @@ def front_camera(
 
 
 def _pick_scans(sheet: pd.DataFrame, max_tiles: int) -> list[str]:
-    """A deterministic subset covering many subjects, expressions and hairstyles."""
+    """A deterministic subset covering many subjects, expressions and hairstyles: greedily the
+    scan with the most unseen values and the least used ones; sheet order kept."""
     scans = list(sheet["scan"])
     if len(scans) <= max_tiles:
         return scans
+    weights = {"subject": 0.6, "hairstyle": 0.25, "expression": 0.15}
+    used: dict[str, dict] = {c: {} for c in weights}
     picked: list[str] = []
-    seen: dict[str, set] = {c: set() for c in ("subject", "expression", "hairstyle")}
     remaining = scans[:]
+
+    def score(s):
+        vals = {c: sheet.loc[s, c] for c in weights}
+        new = sum(vals[c] not in used[c] for c in weights)
+        return new - sum(w * used[c].get(vals[c], 0) for c, w in weights.items())
+
     while remaining and len(picked) < max_tiles:
-        best = max(
-            remaining,
-            key=lambda s: sum(sheet.loc[s, c] not in seen[c] for c in seen),
-        )
+        best = max(remaining, key=score)
         picked.append(best)
         remaining.remove(best)
-        for c in seen:
-            seen[c].add(sheet.loc[best, c])
+        for c in weights:
+            used[c][sheet.loc[best, c]] = used[c].get(sheet.loc[best, c], 0) + 1
     order = {s: k for k, s in enumerate(scans)}
     return sorted(picked, key=order.get)
 

@@ -18,11 +18,15 @@ Defaults and why (L = length of the diagonal of the head's axis-aligned bounding
 
 * ``noise_std = 0.005`` (x L): the paper's perturbation, "standard deviation 0.005 times the
   length of the bounding box".
-* ``noise_std_wide = 0.05`` (x L) for ``wide_fraction = 0.5`` of the surface points: the official
-  code (tarun738/i3DMM, ``meshToSDF.sampleSDFsFromMesh``) perturbs every surface point at two
-  levels a factor 10 apart (``nsDev=0.05`` and ``nsDev/10``), like DeepSDF and ``mesh-to-sdf``
-  (``0.0025`` and ``0.00025``). A level 10x wider than the paper's sigma supervises the field
-  further from the surface, where fitting and marching cubes still read it.
+* ``noise_std_wide = 0.02`` (x L) for ``wide_fraction = 0.5`` of the surface points: the official
+  code (tarun738/i3DMM, ``meshToSDF.sampleSDFsFromMesh`` called with ``nsDev=0.05``) perturbs
+  every surface point twice, with sigma 0.05 and 0.005 model units, and trains with a clamping
+  distance of 0.1 (DeepSDF and ``mesh-to-sdf`` likewise use two levels, 0.0025 and 0.00025 in
+  the unit sphere). Its narrow level is the paper's sigma; its wide level, 0.05 units, is half
+  the clamping distance. With L about 2.7 model units for a head filling the unit cube,
+  0.02 x L = 0.054 units reproduces that wide level, so the wide samples supervise the band
+  that the clamped loss still sees (and that fitting and marching cubes read) without wasting
+  samples beyond it. ``wide_fraction = 0.5`` is the official code's half-and-half split.
 * ``cube_fraction = 0.06`` uniform samples in the model cube: the official code keeps
   ``nsPer = 0.94`` of its samples near the surface and draws the rest in the box ``[-1, 1]^3``
   (``mesh-to-sdf`` uses the same 47/50 split with a unit sphere). They pin the SDF sign far

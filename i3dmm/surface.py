@@ -6,9 +6,12 @@ coordinates ``(u, v)`` is ``(1 - u - v) * V[f0] + u * V[f1] + v * V[f2]``.
 
 The signed distance is exact for a closed (watertight) mesh: the unsigned distance is the
 distance to the closest point on the triangles (open3d ``RaycastingScene``, an Embree BVH), and
-the sign comes from ray-parity occupancy (an odd number of rays, majority vote), which is the
-same computation as ``RaycastingScene.compute_signed_distance`` but shares the closest-point
-query with the colour look-up instead of running it twice. Negative inside, as in DeepSDF.
+the sign comes from ray-parity occupancy, as in ``RaycastingScene.compute_signed_distance``: one
+ray per point, and a vote of several rays for the few points where that ray disagrees with the
+side of the closest face (a ray through an edge, a closest point on a sharp edge). The
+closest-point query is shared with the colour look-up instead of being run twice. Points are
+queried in Morton (Z-curve) order, which makes the BVH traversals coherent (about 1.3x faster).
+Negative inside, as in DeepSDF.
 """
 
 from __future__ import annotations
@@ -216,8 +219,10 @@ def query_surface(
 ) -> SurfaceQuery:
     """Exact signed distance and closest point of ``points`` (N, 3) to a closed mesh.
 
-    ``sign_rays`` (odd) rays per point vote on inside/outside (ray parity); ``nthreads`` 0 lets
-    open3d use all cores. Computation is in float32 (open3d's only query type).
+    Inside/outside by ray parity: one ray per point, and a vote of ``sign_rays`` (odd) rays for
+    the points where that ray disagrees with the side of the closest face (``sign_rays=1``: one
+    ray only). ``nthreads`` 0 lets open3d use all cores. Computation is in float32 (open3d's
+    only query type).
     """
     import open3d as o3d
 
@@ -233,14 +238,31 @@ def query_surface(
     q = o3d.core.Tensor(q32)
     res = scene.compute_closest_points(q, nthreads=nthreads)
     closest = res["points"].numpy()
-    occupied = scene.compute_occupancy(q, nthreads=nthreads, nsamples=sign_rays).numpy()
-    dist = np.linalg.norm(q32 - closest, axis=1)
+    face_ids = res["primitive_ids"].numpy().astype(np.int64)
+    occupied = scene.compute_occupancy(q, nthreads=nthreads, nsamples=1).numpy() > 0.5
+    offset = q32 - closest
+    if sign_rays > 1 and len(points) > 0:
+        # One ray decides where it agrees with the side of the closest face; the points where
+        # the two disagree (ray through an edge, closest point on an edge or vertex of a
+        # sharp fold) get the full vote of ``sign_rays`` rays.
+        v = vertices.astype(np.float32)
+        tri = faces[face_ids]
+        normal = np.cross(v[tri[:, 1]] - v[tri[:, 0]], v[tri[:, 2]] - v[tri[:, 0]])
+        behind = np.einsum("ij,ij->i", offset, normal) < 0
+        disputed = behind != occupied
+        if disputed.mean() > 0.5:  # faces wound inwards: compare with the flipped side
+            disputed = ~disputed
+        if disputed.any():
+            sub = o3d.core.Tensor(np.ascontiguousarray(q32[disputed]))
+            vote = scene.compute_occupancy(sub, nthreads=nthreads, nsamples=sign_rays).numpy()
+            occupied[disputed] = vote > 0.5
+    dist = np.linalg.norm(offset, axis=1)
     inv = np.empty_like(order)
     inv[order] = np.arange(len(order))
     return SurfaceQuery(
-        sdf=np.where(occupied > 0.5, -dist, dist).astype(np.float32)[inv],
+        sdf=np.where(occupied, -dist, dist).astype(np.float32)[inv],
         closest=closest[inv],
-        face_ids=res["primitive_ids"].numpy().astype(np.int64)[inv],
+        face_ids=face_ids[inv],
         uv=res["primitive_uvs"].numpy()[inv],
     )
 

@@ -277,11 +277,11 @@ def subject_rings(sp: dict) -> np.ndarray:
         [fy(-38), fy(-32), fy(-28), 74 * hw, 87 * hf, 96 * hb, zc, 2.4],
         [fy(-70), fy(-62), fy(-58), 64 * jw * hw, 83 * hf, 83 * hb, zc, 2.4],
         [fy(-106), fy(-92), fy(-82), 50 * jw * hw, 76 * hf + sp["chin_z"], 66 * hb, -8.0, 2.2],
-        [-122, -112, -100, 53 * nk, 46 * nk, 60 * nk, -12.0, 2.0],
-        [-142, -136, -126, 55 * nk, 47 * nk, 60 * nk, -14.0, 2.0],
-        [-175, -175, -178, 56 * nk, 49 * nk, 60 * nk, -16.0, 2.0],
-        [-212, -218, -226, 60 * nk, 53 * nk, 64 * nk, -18.0, 2.0],
-        [-238, -250, -262, 82 * nk, 64, 72, -18.0, 2.2],
+        [-122, -112, -100, 55 * nk, 46 * nk, 60 * nk, -12.0, 2.0],
+        [-142, -136, -126, 58 * nk, 48 * nk, 60 * nk, -14.0, 2.0],
+        [-175, -175, -178, 60 * nk, 50 * nk, 61 * nk, -16.0, 2.0],
+        [-212, -218, -226, 64 * nk, 54 * nk, 65 * nk, -18.0, 2.0],
+        [-238, -250, -262, 90 * nk, 64, 72, -18.0, 2.2],
         [-262, -274, -280, 150 * sh, 92, 88, -16.0, 2.6],
         [-290, -310, -298, 195 * sh, 108, 100, -16.0, 3.0],
         [-380, -380, -380, 200 * sh, 112, 104, -16.0, 3.0],
@@ -331,7 +331,10 @@ def base_surface(rings: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     p3 = _ring_points(rings, k + 2, u)
     t2, t3 = t * t, t * t * t
     return 0.5 * (
-        2 * p1 + (p2 - p0) * t + (2 * p0 - 5 * p1 + 4 * p2 - p3) * t2 + (3 * p1 - p0 - 3 * p2 + p3) * t3
+        2 * p1
+        + (p2 - p0) * t
+        + (2 * p0 - 5 * p1 + 4 * p2 - p3) * t2
+        + (3 * p1 - p0 - 3 * p2 + p3) * t3
     )
 
 
@@ -662,7 +665,9 @@ def surface_points(
             if hairstyle == "cap1":
                 d_cap = 6.0 + 0.3 * np.sin(9 * u) * _ss(40, 90, B[:, 1])
             else:
-                d_cap = 10.0 + 0.8 * np.sin(90 * u) + 3.0 * _g((B[:, 1] - masks["cap2_line"] - 7) / 3)
+                d_cap = (
+                    10.0 + 0.8 * np.sin(90 * u) + 3.0 * _g((B[:, 1] - masks["cap2_line"] - 7) / 3)
+                )
             d = (1 - mc) * d + mc * (d_face + d_ear + d_cap)
     off, dn = _expression(B, u, X, expression)
     d = d + dn
@@ -979,8 +984,8 @@ def make_scan(cfg: SynthConfig, tpl: Template, spec: ScanSpec, index: int, texel
     # canonical camera -> raw: x_cam = Rc x + tc with x = R^T (x_raw / s - t)
     Rr = cam_c.R @ R.T
     cam = Camera(K=cam_c.K, R=Rr, t=scale * (cam_c.t - Rr @ t))
-    front = render_mesh(
-        mesh, cam, cfg.image_width, cfg.image_height, background=(0.86, 0.87, 0.9)
+    front = render_mesh(  # a copy: normals cached on ``mesh`` would go into the OBJ
+        mesh.copy(), cam, cfg.image_width, cfg.image_height, background=(0.86, 0.87, 0.9)
     ).image()
 
     doc: dict = {"units": units, "image": "front.png", "camera": cam.to_dict()}
@@ -1044,7 +1049,9 @@ def template_mesh(tpl: Template, n_vertices: int = 30000):
     X = surface_points(tpl, sp, "neutral", "short", u, v)
     B = base_surface(tpl.rings, u, v)
     col = texture_colors(B, u, sp, "neutral", "short")
-    rgba = np.concatenate([(col * 255 + 0.5).astype(np.uint8), np.full((len(u), 1), 255, np.uint8)], 1)
+    rgba = np.concatenate(
+        [(col * 255 + 0.5).astype(np.uint8), np.full((len(u), 1), 255, np.uint8)], 1
+    )
     return trimesh.Trimesh(X, faces, vertex_colors=rgba, process=False)
 
 

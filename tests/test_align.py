@@ -59,8 +59,9 @@ def test_synchronise_is_exact_without_noise_and_cycle_consistent():
     al = align_faces(faces, AlignConfig(origin_offset_mm=(0.0, 0.0, 0.0)))
     for i in range(6):
         for j in range(6):
-            deg, mm = relative_error(al.transforms[i], al.transforms[j],
-                                     np.linalg.inv(poses[i]), np.linalg.inv(poses[j]))
+            deg, mm = relative_error(
+                al.transforms[i], al.transforms[j], np.linalg.inv(poses[i]), np.linalg.inv(poses[j])
+            )
             assert deg < 1e-4 and mm < 1e-6
     assert al.residual_mm.max() < 1e-9
 
@@ -117,8 +118,11 @@ def test_sync_beats_chaining_with_noisy_pairwise_estimates():
     truth = [np.linalg.inv(P) for P in poses]
 
     def mean_error(A):
-        errs = [relative_error(A[i], A[j], truth[i], truth[j])
-                for i in range(n) for j in range(i + 1, n)]
+        errs = [
+            relative_error(A[i], A[j], truth[i], truth[j])
+            for i in range(n)
+            for j in range(i + 1, n)
+        ]
         return np.mean(errs, axis=0)
 
     sync = mean_error(synchronise(T))

@@ -30,6 +30,16 @@ from i3dmm.edit import (
 from i3dmm.extract import ExtractConfig, extract_model_mesh
 from i3dmm.model import I3DMM, ModelConfig
 
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Tiny networks run much faster on one thread on a shared machine."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 DIMS = dict(geo_id_dim=4, geo_ex_dim=3, geo_h_dim=2, col_id_dim=4, col_h_dim=2)
 
 
@@ -83,9 +93,7 @@ def test_identity_transfer_has_zero_error_with_a_model():
     template = raw.vertices * 200.0 + 3.0  # any injective truth, mm
     tmpl, dist = cr.template_of(verts, raw.vertices, raw.faces, template)
     assert dist.max() < 0.05
-    frame = cr.FitFrame(
-        verts, cr.to_reference(model, zg, verts), tmpl, np.ones(400, bool), 100.0
-    )
+    frame = cr.FitFrame(verts, cr.to_reference(model, zg, verts), tmpl, np.ones(400, bool), 100.0)
     e = cr.correspondence_errors(frame, frame)
     assert len(e) == 400 and np.max(e) < 1e-9
 
@@ -227,7 +235,9 @@ def test_semantic_edits_replace_only_their_part():
     g, c = edit_fit(space, zg, zc, ["expression:smile"])
     assert np.allclose(g[4:7], space.tables["geo_ex"][1]) and np.all(g[:4].numpy() == 0)
     g, c = edit_fit(space, zg, zc, ["hairstyle:cap2"])
-    assert np.allclose(g[7:], space.tables["geo_h"][3]) and np.allclose(c[4:], space.tables["col_h"][2])
+    assert np.allclose(g[7:], space.tables["geo_h"][3]) and np.allclose(
+        c[4:], space.tables["col_h"][2]
+    )
     g, c = edit_fit(space, zg, zc, ["cap:cap1"])
     assert np.all(g.numpy() == 0) and np.allclose(c[4:], space.tables["col_h"][1])
 
@@ -270,7 +280,9 @@ def test_face_only_and_hairstyle_regulariser():
     pts = np.array([[0, 0, 1.0], [0, 0, 0.8], [0, 0, -1.0]])
     lm = np.full((16, 3), np.nan)
     lm[4] = [0, 0, 1.0]
-    s = face_only({"points": pts, "sdf": np.zeros(3), "rgb": np.zeros((3, 3)), "landmarks": lm}, 0.5)
+    s = face_only(
+        {"points": pts, "sdf": np.zeros(3), "rgb": np.zeros((3, 3)), "landmarks": lm}, 0.5
+    )
     assert len(s["points"]) == 2
     space = tiny_space()
     zg, zc = completion_start(space, np.zeros(9), np.zeros(6), "long")
@@ -288,3 +300,169 @@ def test_apps_config_from_mapping():
         from_mapping(AppsConfig, {"edits": ["nose:1"]})
     with pytest.raises(ValueError):
         from_mapping(AppsConfig, {"unknown": 1})
+
+
+# --- whole steps on files (a tiny model whose reference shape is a sphere) ---------------------
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    import pandas as pd
+
+    from i3dmm import io
+    from i3dmm.config import to_mapping
+    from i3dmm.model import LatentTables
+    from i3dmm.train import CHECKPOINT_FORMAT, LatentIndex
+
+    model = tiny_model(seed=3)
+    gen = torch.Generator().manual_seed(0)
+    with torch.no_grad():  # small deformations
+        model.deform_net.out.g.mul_(0.05)
+        model.deform_net.out.bias.zero_()
+    opt = torch.optim.Adam(model.ref_net.parameters(), lr=2e-2)
+    for _ in range(150):
+        x = torch.rand(512, 3, generator=gen) * 2 - 1
+        loss = (model.reference_sdf(x) - (x.norm(dim=1) - 0.5)).abs().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    sheet = pd.DataFrame(
+        {
+            "scan": [f"s{i}" for i in range(4)],
+            "subject": ["a", "b", "c", "a"],
+            "expression": ["neutral", "smile", "neutral", "smile"],
+            "hairstyle": ["short", "long", "cap1", "cap2"],
+            "split": ["train"] * 4,
+        }
+    )
+    index = LatentIndex.from_sheet(sheet)
+    latents = LatentTables(3, 2, 4, 3, model.cfg, seed=1)
+    path = tmp_path_factory.mktemp("model") / "model.pt"
+    io.save_torch(
+        path,
+        {
+            "format": CHECKPOINT_FORMAT,
+            "epoch": 1,
+            "model": model.state_dict(),
+            "latents": latents.state_dict(),
+            "ear_points": torch.zeros(4, 2, 3),
+            "config": {"model": to_mapping(model.cfg), "train": {}},
+            "index": index.to_json(),
+            "history": [],
+            "pretrain": [],
+            "pretrain_scan": "s0",
+        },
+    )
+    return path
+
+
+SMALL = dict(
+    image_size=16,
+    grid_components=1,
+    grid_sigmas=[-1.0, 1.0],
+    n_samples=2,
+    trace={"max_steps": 24, "epsilon": 2e-3},
+)
+
+
+def test_sampling_and_edit_steps_write_their_files(checkpoint, tmp_path):
+    from i3dmm import io
+    from i3dmm.apps import run_edit, run_edits, run_sampling
+    from i3dmm.extract import ExtractConfig
+
+    cfg = from_mapping(AppsConfig, SMALL)
+    ext = ExtractConfig(resolution=16, coarse_resolution=16)
+    meshes = [str(tmp_path / f"m{k}.ply") for k in range(2)]
+    heads = run_sampling(checkpoint, 2, 5, meshes, tmp_path / "s.png", tmp_path / "c.npz", cfg, ext)
+    again = run_sampling(checkpoint, 2, 5, [], tmp_path / "s2.png", tmp_path / "c2.npz", cfg, ext)
+    assert np.array_equal(
+        io.read_npz(tmp_path / "c.npz")["z_geo"], io.read_npz(tmp_path / "c2.npz")["z_geo"]
+    )
+    assert [h["hairstyle"] for h in heads] == [h["hairstyle"] for h in again]
+    assert len(io.load_mesh(meshes[0]).vertices) > 0
+    assert io.read_image(tmp_path / "s.png").shape[0] > 16
+    io.save_torch(tmp_path / "fit.pt", {"z_geo": heads[0]["z_geo"], "z_col": heads[0]["z_col"]})
+    outs = [str(tmp_path / "e0.ply"), str(tmp_path / "e1.ply")]
+    specs = ["geo_id:0:1", "expression:smile"]
+    run_edits(checkpoint, tmp_path / "fit.pt", specs, outs, tmp_path / "e.png", cfg, ext)
+    assert all(len(io.load_mesh(p).vertices) > 0 for p in outs)
+    run_edit(
+        checkpoint, tmp_path / "fit.pt", specs, tmp_path / "one.ply", cfg, ext, tmp_path / "o.png"
+    )
+    assert io.read_image(tmp_path / "o.png").shape[:2] == (16 * 2 + 6, 16 * 2 + 6)
+
+
+def test_texture_transfer_and_components_steps(checkpoint, tmp_path):
+    from i3dmm import io
+    from i3dmm.apps import run_components, run_texture_transfer
+    from i3dmm.extract import ExtractConfig, extract_model_mesh
+    from i3dmm.train import load_checkpoint
+
+    cfg = from_mapping(AppsConfig, SMALL)
+    ckpt = load_checkpoint(checkpoint)
+    fits = {}
+    for name, scans in (("a", ["s0"]), ("b", ["s1"])):
+        zg, zc = ckpt.codes(scans)
+        mesh, _ = extract_model_mesh(ckpt.model, zg[0], zc[0], ExtractConfig(16, 16))
+        io.write_mesh(tmp_path / f"{name}.ply", mesh)
+        io.save_torch(tmp_path / f"{name}.pt", {"z_geo": zg[0], "z_col": zc[0]})
+        fits[name] = {"latents": tmp_path / f"{name}.pt", "mesh": tmp_path / f"{name}.ply"}
+    run_texture_transfer(
+        checkpoint, fits["a"], fits["b"], tmp_path / "t.png", tmp_path / "t.ply", cfg
+    )
+    out = io.load_mesh(tmp_path / "t.ply")
+    assert len(out.vertices) == len(io.load_mesh(fits["b"]["mesh"]).vertices)
+    assert io.read_image(tmp_path / "t.png").shape[1] == 4 * 16 + 5 * 2
+    run_components(checkpoint, fits["a"]["latents"], tmp_path / "g.png", cfg)
+    assert io.read_image(tmp_path / "g.png").shape[0] > 3 * 16
+
+
+def _completion_supported():
+    from i3dmm.apps import completion_supported
+
+    return completion_supported()
+
+
+@pytest.mark.skipif(not _completion_supported(), reason="fit_latents lacks the code_loss hook")
+def test_completion_keeps_the_chosen_hairstyle(checkpoint, tmp_path):
+    from i3dmm import io
+    from i3dmm.apps import run_completion, run_completion_figure
+    from i3dmm.extract import ExtractConfig
+    from i3dmm.fit import FitConfig
+    from i3dmm.train import load_checkpoint
+
+    pts = sphere_points(3000, seed=4) * np.random.default_rng(5).uniform(0.8, 1.2, (3000, 1))
+    lm = np.full((16, 3), np.nan)
+    lm[:8] = [0.0, 0.0, 0.5]
+    samples = {
+        "points": pts.astype(np.float32),
+        "sdf": (np.linalg.norm(pts, axis=1) - 0.5).astype(np.float32),
+        "rgb": np.full((3000, 3), 0.5, np.float32),
+        "landmarks": lm.astype(np.float32),
+    }
+    io.write_npz(tmp_path / "samples.npz", **samples)
+    fit_cfg = FitConfig(iterations=30, samples_per_step=512, eval_samples=512, autocast=False)
+    ext = ExtractConfig(resolution=16, coarse_resolution=16)
+    space_rows = load_checkpoint(checkpoint).latents.geo_h.weight.detach().numpy()
+    gaps = {}
+    for weight in (0.0, 100.0):
+        cfg = from_mapping(AppsConfig, dict(SMALL, completion_weight=weight))
+        out = tmp_path / f"long_{weight}.pt"
+        run_completion(
+            checkpoint, tmp_path / "samples.npz", "long", tmp_path / "c.ply", out, cfg, fit_cfg, ext
+        )
+        z_geo = io.load_torch(out)["z_geo"].numpy()
+        gaps[weight] = np.linalg.norm(z_geo[-2:] - space_rows[1])
+    assert gaps[100.0] < gaps[0.0] and gaps[100.0] < 1e-2
+    head = trimesh.creation.icosphere(2, 0.5)
+    io.write_mesh(tmp_path / "head.ply", head)
+    io.write_json(tmp_path / "lm.json", {"landmarks": lm})
+    run_completion_figure(
+        checkpoint,
+        tmp_path / "head.ply",
+        tmp_path / "lm.json",
+        {"long": tmp_path / "long_100.0.pt"},
+        tmp_path / "f.png",
+        from_mapping(AppsConfig, SMALL),
+    )
+    assert io.read_image(tmp_path / "f.png").shape[1] == 2 * 16 + 3 * 2

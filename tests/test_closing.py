@@ -35,16 +35,14 @@ def test_boundary_loops_of_an_open_cylinder():
     # loop order follows the faces' directed edges
     directed = {tuple(e) for e in np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])}
     lp = loops[0]
-    assert all((int(a), int(b)) in directed for a, b in zip(lp, np.roll(lp, -1)))
+    assert all((int(a), int(b)) in directed for a, b in zip(lp, np.roll(lp, -1), strict=True))
 
 
 def test_ear_clip_triangulates_a_concave_polygon():
     poly = np.array([[0, 0], [4, 0], [4, 4], [2, 1], [0, 4]], dtype=float)  # a notch
     tris = ear_clip(poly)
     assert tris.shape == (3, 3)
-    area = sum(
-        0.5 * abs(np.cross(poly[b] - poly[a], poly[c] - poly[a])) for a, b, c in tris
-    )
+    area = sum(0.5 * abs(np.cross(poly[b] - poly[a], poly[c] - poly[a])) for a, b, c in tris)
     assert np.isclose(area, 16.0 - 0.5 * 4 * 3)
 
 

@@ -35,10 +35,13 @@ def front_camera(distance=600.0, size=400):
 
 def face_points_on(mesh, scale=1.0):
     """Eight points on front-facing triangles of ``mesh`` laid out like a face."""
-    targets = np.array(
-        [[-45, 20], [-15, 20], [15, 20], [45, 20], [0, -20], [-25, -45], [25, -45], [0, -75]],
-        dtype=float,
-    ) * scale
+    targets = (
+        np.array(
+            [[-45, 20], [-15, 20], [15, 20], [45, 20], [0, -20], [-25, -45], [25, -45], [0, -75]],
+            dtype=float,
+        )
+        * scale
+    )
     origins = np.concatenate([targets, np.full((8, 1), 1000.0 * scale)], axis=1)
     dirs = np.tile([0.0, 0.0, -1.0], (8, 1))
     pts, hit = cast_rays(mesh.vertices, mesh.faces, origins, dirs)
@@ -192,3 +195,29 @@ def test_camera_rays_round_trip():
     assert isinstance(cam, Camera)
     o, d = cam.rays(np.array([[199.5, 199.5]]))
     np.testing.assert_allclose(d[0], [0.0, 0.0, -1.0], atol=1e-12)
+
+
+def test_unreadable_empty_and_textureless_meshes_name_the_scan(tmp_path):
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=100.0)
+    doc = {
+        "units": "mm",
+        "face_3d": face_points_on(sphere).tolist(),
+        "ears_3d": {"left": None, "right": None},
+    }
+    (tmp_path / "lm.json").write_text(json.dumps(doc))
+    cases = {
+        "garbage.glb": (b"\x00\x01 not a mesh", "cannot be read|holds no triangle|empty"),
+        "empty.ply": (b"ply\nformat ascii 1.0\nend_header\n", "cannot be read|empty"),
+    }
+    for name, (data, message) in cases.items():
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(ScanError, match=f"'{name[:-4]}'.*({message})"):
+            run_lift(name[:-4], tmp_path / name, tmp_path / "lm.json", LandmarkConfig(), "x")
+    obj = tmp_path / "tex.obj"
+    (tmp_path / "tex.mtl").write_text("newmtl m\nmap_Kd missing.png\n")
+    obj.write_text(
+        "mtllib tex.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\n"
+        "usemtl m\nf 1/1 2/2 3/3\n"
+    )
+    with pytest.raises(ScanError, match="'tex'.*texture image.*does not exist"):
+        run_lift("tex", obj, tmp_path / "lm.json", LandmarkConfig(), tmp_path / "out.json")

@@ -163,3 +163,21 @@ def test_bf16_autocast_close_to_fp32():
         low = m(x, zg, zc)
     assert low["sdf"].dtype == torch.float32
     assert torch.allclose(low["sdf"], ref["sdf"], atol=0.02)
+
+
+def test_fused_linear_relu_matches_autograd_reference():
+    from i3dmm.model import linear_relu
+
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 50, 7, generator=gen).requires_grad_(True)
+    w = torch.randn(5, 7, generator=gen).requires_grad_(True)
+    b = torch.randn(5, generator=gen).requires_grad_(True)
+    y = linear_relu(x, w, b)
+    g = torch.randn(2, 50, 5, generator=gen)
+    grads = torch.autograd.grad(y, (x, w, b), g)
+    x2, w2, b2 = (t.detach().clone().requires_grad_(True) for t in (x, w, b))
+    y2 = F.relu(F.linear(x2, w2, b2))
+    grads2 = torch.autograd.grad(y2, (x2, w2, b2), g)
+    assert torch.allclose(y, y2, atol=1e-5)
+    for a, r in zip(grads, grads2, strict=True):
+        assert torch.allclose(a, r, atol=1e-4)

@@ -73,7 +73,10 @@ def test_sphere_depth_matches_analytic_distance():
     z = t * (d @ cam.R[2])
     assert np.allclose(r.depth[ii, jj][inside], z[inside], atol=5e-3)
     # silhouette radius: sin(theta) = 1/4
-    assert abs(r.mask.sum() - np.pi * (32 / np.tan(np.radians(20)) * np.tan(np.arcsin(0.25))) ** 2) < 60
+    assert (
+        abs(r.mask.sum() - np.pi * (32 / np.tan(np.radians(20)) * np.tan(np.arcsin(0.25))) ** 2)
+        < 60
+    )
 
 
 def test_textured_quad_shows_its_texture_with_bilinear_lookup():

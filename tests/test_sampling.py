@@ -342,3 +342,41 @@ def test_generate_samples_texture_colours():
     far_left = x < -0.6  # closest point on the x = -0.5 face: u = 0
     assert far_left.any()
     np.testing.assert_allclose(out["rgb"][far_left], np.tile([1, 0, 0], (far_left.sum(), 1)))
+
+
+def test_run_sample_writes_the_contract_npz(tmp_path, sphere):
+    from i3dmm import io
+    from i3dmm.sampling import run_sample
+
+    colours = np.tile(np.array([[10, 200, 30, 255]], np.uint8), (len(sphere.vertices), 1))
+    mesh = trimesh.Trimesh(sphere.vertices, sphere.faces, vertex_colors=colours, process=False)
+    io.write_mesh(tmp_path / "head.ply", mesh)
+    lm = face_landmarks_on_sphere(sphere)
+    io.write_json(tmp_path / "landmarks.json", {"scan": "s", "landmarks": lm})  # NaN -> null
+    summary = run_sample(
+        "s",
+        tmp_path / "head.ply",
+        tmp_path / "landmarks.json",
+        SamplingConfig(num_samples=3000),
+        tmp_path / "out" / "s.npz",
+    )
+    data = io.read_npz(tmp_path / "out" / "s.npz")
+    assert sorted(data) == ["kind", "landmarks", "points", "rgb", "sdf"]
+    assert data["points"].dtype == np.float32 and data["kind"].dtype == np.uint8
+    np.testing.assert_allclose(
+        data["rgb"], np.tile([10 / 255, 200 / 255, 30 / 255], (3000, 1)), atol=1e-6
+    )
+    np.testing.assert_allclose(data["landmarks"][:8], lm[:8], atol=1e-6)
+    assert np.isnan(data["landmarks"][8:]).all()
+    assert summary["uniform"] + summary["landmark"] + summary["cube"] == 3000
+    # same inputs, same file content
+    run_sample(
+        "s",
+        tmp_path / "head.ply",
+        tmp_path / "landmarks.json",
+        SamplingConfig(num_samples=3000),
+        tmp_path / "again.npz",
+    )
+    again = io.read_npz(tmp_path / "again.npz")
+    for k in data:
+        np.testing.assert_array_equal(data[k], again[k])

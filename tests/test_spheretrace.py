@@ -127,3 +127,12 @@ def test_config_rejects_bad_values():
         TraceConfig(step_scale=0).check()
     with pytest.raises(ValueError, match="light"):
         TraceConfig(light=(0.0, 0.0, 0.0)).check()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_trace_on_cuda_matches_cpu():
+    cam = orbit_camera(10, 5, 3.0, 25, 32, 24)
+    a = trace_image(sphere_sdf, cam, 32, 24, TraceConfig(), "cpu")
+    b = trace_image(sphere_sdf, cam, 32, 24, TraceConfig(), "cuda")
+    assert np.array_equal(a.mask, b.mask)
+    assert np.allclose(a.depth[a.mask], b.depth[b.mask], atol=1e-4)

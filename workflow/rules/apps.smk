@@ -1,5 +1,286 @@
-# Stage rules for 'apps'.
-# LEAD'S NOTE (snakemake --lint rules): do NOT define Python functions in this file. Put
-# apps_targets() and any input functions in workflow/rules/common.smk, in the block marked
-# "-- apps --" (small str_replace edit; others edit other blocks of that file). Every rule needs
-# `log:` and `conda: CONDA_ENV` (lambdas inline are fine).
+# Applications (issue 7): texture transfer, correspondence evaluation, one-shot annotation
+# transfer, semantic editing, random sampling and face completion; every figure is sphere traced.
+# Target and input functions live in common.smk ("-- apps --").
+
+APPS_CODE = lib("apps", "correspond", "edit", "spheretrace", "model", "train", "io")
+
+# Fail early (at parse time) on unknown keys or wrong types in the apps section.
+apps_config()
+
+
+rule apps:
+    """Build every application output (`snakemake apps`)."""
+    input:
+        apps_targets(),
+
+
+rule apps_texture_transfer:
+    """Scan B's geometry with scan A's colours: latent swap (figure) and correspondences (mesh)."""
+    input:
+        model="results/model/model.pt",
+        latents_a="results/fits/{src}/latents.pt",
+        latents_b="results/fits/{dst}/latents.pt",
+        mesh_a="results/fits/{src}/mesh.ply",
+        mesh_b="results/fits/{dst}/mesh.ply",
+        code=APPS_CODE,
+    output:
+        png=report(
+            "results/apps/texture_transfer/{src}/to_{dst}.png",
+            caption="../report/apps_texture_transfer.rst",
+            category="Applications",
+            subcategory="Texture transfer",
+        ),
+        mesh="results/apps/texture_transfer/{src}/to_{dst}.ply",
+    log:
+        "logs/apps/texture_transfer/{src}_to_{dst}.log",
+    benchmark:
+        "benchmarks/apps/texture_transfer/{src}_to_{dst}.tsv"
+    wildcard_constraints:
+        src=test_scan_regex(),
+        dst=test_scan_regex(),
+    conda:
+        CONDA_ENV
+    threads: 2
+    resources:
+        gpu=1,
+    params:
+        cfg=apps_params(*APPS_VIEW),
+    script:
+        "../scripts/apps_texture_transfer.py"
+
+
+rule apps_correspondence:
+    """Correspondence errors (mm) between all test fits against the generator's template truth."""
+    input:
+        **apps_scan_files(TEST_SCANS),
+        model="results/model/model.pt",
+        truth=[apps_truth(f"{s}.npz") for s in TEST_SCANS],
+        code=APPS_CODE,
+    output:
+        table=report(
+            "results/tables/correspondence.csv",
+            caption="../report/apps_correspondence.rst",
+            category="Applications",
+            subcategory="Correspondences",
+        ),
+        png=report(
+            "results/apps/correspondence/errors.png",
+            caption="../report/apps_correspondence.rst",
+            category="Applications",
+            subcategory="Correspondences",
+        ),
+        summary="results/apps/correspondence/summary.json",
+    log:
+        "logs/apps/correspondence.log",
+    benchmark:
+        "benchmarks/apps/correspondence.tsv"
+    conda:
+        CONDA_ENV
+    threads: 2
+    resources:
+        gpu=1,
+    params:
+        scans=TEST_SCANS,
+        cfg=apps_params("region", "max_template_gap_mm", "max_points", "seed"),
+    script:
+        "../scripts/apps_correspondence.py"
+
+
+rule apps_annotation:
+    """One-shot annotation transfer: segmentation and landmarks of one fit to every test scan."""
+    input:
+        **apps_scan_files(TEST_SCANS),
+        model="results/model/model.pt",
+        truth=(
+            [apps_truth(f"{s}.json") for s in TEST_SCANS]
+            if apps_config().truth
+            else []
+        ),
+        code=APPS_CODE,
+    output:
+        meshes=[f"results/apps/annotation/{s}.ply" for s in TEST_SCANS],
+        png=report(
+            "results/apps/annotation/annotation.png",
+            caption="../report/apps_annotation.rst",
+            category="Applications",
+            subcategory="Annotation transfer",
+        ),
+        table="results/tables/landmark_transfer.csv",
+    log:
+        "logs/apps/annotation.log",
+    benchmark:
+        "benchmarks/apps/annotation.tsv"
+    conda:
+        CONDA_ENV
+    threads: 2
+    resources:
+        gpu=1,
+    params:
+        scans=TEST_SCANS,
+        source=apps_scan("annotation_source"),
+        cfg=apps_params("image_size"),
+    script:
+        "../scripts/apps_annotation.py"
+
+
+rule apps_components:
+    """Principal components figure: identity PCs, expressions and hairstyles of one fit."""
+    input:
+        model="results/model/model.pt",
+        latents=f"results/fits/{apps_scan('edit_scan')}/latents.pt",
+        code=APPS_CODE,
+    output:
+        png=report(
+            "results/apps/edit/components.png",
+            caption="../report/apps_components.rst",
+            category="Applications",
+            subcategory="Semantic editing",
+        ),
+    log:
+        "logs/apps/components.log",
+    benchmark:
+        "benchmarks/apps/components.tsv"
+    conda:
+        CONDA_ENV
+    threads: 2
+    resources:
+        gpu=1,
+    params:
+        cfg=apps_params("grid_components", "grid_sigmas", *APPS_VIEW),
+    script:
+        "../scripts/apps_components.py"
+
+
+rule apps_edit:
+    """The configured edits of one fitted scan: a mesh per edit and a figure."""
+    input:
+        model="results/model/model.pt",
+        latents="results/fits/{scan}/latents.pt",
+        code=APPS_CODE + lib("extract"),
+    output:
+        meshes=[f"results/apps/edit/{{scan}}/{e}.ply" for e in apps_edit_labels()],
+        png=report(
+            "results/apps/edit/{scan}/edits.png",
+            caption="../report/apps_edit.rst",
+            category="Applications",
+            subcategory="Semantic editing",
+        ),
+    log:
+        "logs/apps/edit/{scan}.log",
+    benchmark:
+        "benchmarks/apps/edit/{scan}.tsv"
+    wildcard_constraints:
+        scan=test_scan_regex(),
+    conda:
+        CONDA_ENV
+    threads: 2
+    resources:
+        gpu=1,
+    params:
+        cfg=apps_params("edits", *APPS_VIEW),
+        extract=stage_config("extract"),
+    script:
+        "../scripts/apps_edit.py"
+
+
+rule apps_sample:
+    """Random heads from the latent PCA (supplementary recipe): meshes, codes and a figure."""
+    input:
+        model="results/model/model.pt",
+        code=APPS_CODE + lib("extract"),
+    output:
+        meshes=[
+            f"results/apps/samples/sample_{k}.ply"
+            for k in range(apps_config().n_samples)
+        ],
+        codes="results/apps/samples/codes.npz",
+        png=report(
+            "results/apps/samples/samples.png",
+            caption="../report/apps_samples.rst",
+            category="Applications",
+            subcategory="Random sampling",
+        ),
+    log:
+        "logs/apps/samples.log",
+    benchmark:
+        "benchmarks/apps/samples.tsv"
+    conda:
+        CONDA_ENV
+    threads: 2
+    resources:
+        gpu=1,
+    params:
+        cfg=apps_params(
+            "n_samples",
+            "seed",
+            "sample_geo_id_std",
+            "sample_col_id_std",
+            "sample_expression_std",
+            *APPS_VIEW,
+        ),
+        extract=stage_config("extract"),
+    script:
+        "../scripts/apps_sample.py"
+
+
+rule apps_completion:
+    """Complete the face of a test scan with one hairstyle (fit with a hairstyle regulariser)."""
+    input:
+        model="results/model/model.pt",
+        samples="results/samples/{scan}.npz",
+        code=APPS_CODE + lib("fit", "extract", "losses"),
+    output:
+        mesh="results/apps/completion/{scan}/{hairstyle}.ply",
+        latents="results/apps/completion/{scan}/{hairstyle}.pt",
+    log:
+        "logs/apps/completion/{scan}_{hairstyle}.log",
+    benchmark:
+        "benchmarks/apps/completion/{scan}_{hairstyle}.tsv"
+    wildcard_constraints:
+        scan=test_scan_regex(),
+        hairstyle="|".join(apps_config().completion_hairstyles),
+    conda:
+        CONDA_ENV
+    threads: 2
+    resources:
+        gpu=1,
+    params:
+        cfg=apps_params("completion_radius", "completion_weight"),
+        fit=stage_config("fit"),
+        extract=stage_config("extract"),
+    script:
+        "../scripts/apps_completion.py"
+
+
+rule apps_completion_figure:
+    """Figure of a face completion: the face-only input and each hairstyle's head."""
+    input:
+        model="results/model/model.pt",
+        head="results/preprocessed/{scan}/head.ply",
+        landmarks="results/preprocessed/{scan}/landmarks.json",
+        latents=[
+            f"results/apps/completion/{{scan}}/{h}.pt"
+            for h in apps_config().completion_hairstyles
+        ],
+        code=APPS_CODE,
+    output:
+        png=report(
+            "results/apps/completion/{scan}.png",
+            caption="../report/apps_completion.rst",
+            category="Applications",
+            subcategory="Face completion",
+        ),
+    log:
+        "logs/apps/completion/{scan}.log",
+    wildcard_constraints:
+        scan=test_scan_regex(),
+    conda:
+        CONDA_ENV
+    threads: 2
+    resources:
+        gpu=1,
+    params:
+        hairstyles=list(apps_config().completion_hairstyles),
+        cfg=apps_params("completion_radius", *APPS_VIEW),
+    script:
+        "../scripts/apps_completion_figure.py"

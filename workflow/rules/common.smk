@@ -74,7 +74,8 @@ def preprocess_targets():
 
 # -- sample --
 def sample_targets():
-    return []
+    """One SDF + colour sample file per scan of the sheet (train and test)."""
+    return expand("results/samples/{scan}.npz", scan=ALL_SCANS)
 
 
 # -- train --
@@ -147,5 +148,83 @@ def evaluate_targets():
 
 
 # -- apps --
+def apps_config():
+    """The validated apps section as an ``i3dmm.apps.AppsConfig`` (defaults filled in)."""
+    from i3dmm.apps import AppsConfig
+    from i3dmm.config import from_mapping
+
+    return from_mapping(AppsConfig, stage_config("apps"), prefix="apps.")
+
+
+APPS_VIEW = ("image_size", "distance", "fov_deg", "trace")
+
+
+def apps_params(*keys):
+    """The given keys of the apps section (only those set: the rest take their defaults)."""
+    section = stage_config("apps")
+    return {k: section[k] for k in keys if k in section}
+
+
+def apps_scan(key):
+    """A configured scan of the apps section, or the first test scan."""
+    return stage_config("apps").get(key) or (TEST_SCANS[0] if TEST_SCANS else "")
+
+
+def apps_pairs():
+    """Texture transfer pairs (source of the colours, target geometry)."""
+    from i3dmm.apps import default_pairs
+
+    pairs = [tuple(p) for p in apps_config().texture_pairs]
+    return pairs or default_pairs(TEST_SCANS)
+
+
+def apps_truth(name):
+    return f"{apps_config().truth}/{name}"
+
+
+def apps_scan_files(scans):
+    """Per-scan inputs of the correspondence and annotation rules (flat lists by kind)."""
+    return {
+        "latents": [f"results/fits/{s}/latents.pt" for s in scans],
+        "meshes": [f"results/fits/{s}/mesh.ply" for s in scans],
+        "transforms": [f"results/preprocessed/{s}/transform.json" for s in scans],
+        "landmarks": [f"results/preprocessed/{s}/landmarks.json" for s in scans],
+        "raw": [SHEET.loc[s, "mesh"] for s in scans],
+    }
+
+
+def apps_edit_labels():
+    from i3dmm.edit import parse_edit
+
+    return [parse_edit(s).label() for s in apps_config().edits]
+
+
+def apps_completion_scans():
+    scans = list(apps_config().completion_scans)
+    return scans or TEST_SCANS[:1]
+
+
+def apps_completion_enabled():
+    """Face completion needs the code_loss hook of i3dmm.fit.fit_latents."""
+    from i3dmm.apps import completion_supported
+
+    return completion_supported()
+
+
 def apps_targets():
-    return []
+    if not TEST_SCANS or not TRAIN_SCANS:
+        return []
+    cfg = apps_config()
+    edit_scan = apps_scan("edit_scan")
+    targets = [
+        *[f"results/apps/texture_transfer/{a}/to_{b}.png" for a, b in apps_pairs()],
+        "results/apps/edit/components.png",
+        f"results/apps/edit/{edit_scan}/edits.png",
+        "results/apps/samples/samples.png",
+        "results/apps/annotation/annotation.png",
+    ]
+    if cfg.truth and len(TEST_SCANS) >= 2:
+        targets.append("results/tables/correspondence.csv")
+    if apps_completion_enabled():
+        targets += [f"results/apps/completion/{s}.png" for s in apps_completion_scans()]
+    return targets

@@ -11,7 +11,9 @@ from i3dmm.landmarks import LandmarkConfig
 from i3dmm.preprocess import PreprocessConfig
 
 # Fail early (at parse time) on unknown keys or wrong types in these sections.
-PREPROCESS_CFG = from_mapping(PreprocessConfig, stage_config("preprocess"), prefix="preprocess.")
+PREPROCESS_CFG = from_mapping(
+    PreprocessConfig, stage_config("preprocess"), prefix="preprocess."
+)
 from_mapping(LandmarkConfig, stage_config("landmarks"), prefix="landmarks.")
 
 
@@ -36,12 +38,12 @@ rule lift_landmarks:
         code=lib("landmarks", "io", "contract", "preprocess"),
     output:
         "results/landmarks/{scan}.json",
-    params:
-        cfg=stage_config("landmarks"),
     log:
         "logs/landmarks/{scan}.log",
     benchmark:
         "benchmarks/landmarks/{scan}.tsv"
+    params:
+        cfg=stage_config("landmarks"),
     script:
         "../scripts/lift_landmarks.py"
 
@@ -54,12 +56,12 @@ rule crop:
         code=lib("crop", "closing", "io", "preprocess"),
     output:
         "results/cropped/{scan}.ply",
-    params:
-        cfg=preprocess_cfg("crop"),
     log:
         "logs/crop/{scan}.log",
     benchmark:
         "benchmarks/crop/{scan}.tsv"
+    params:
+        cfg=preprocess_cfg("crop"),
     script:
         "../scripts/crop.py"
 
@@ -73,13 +75,13 @@ rule align:
     output:
         records=[update(f"results/align/{s}.json") for s in TRAIN_SCANS],
         summary="results/align/summary.json",
-    params:
-        scans=TRAIN_SCANS,
-        cfg=preprocess_cfg("align"),
     log:
         "logs/align/align.log",
     benchmark:
         "benchmarks/align.tsv"
+    params:
+        scans=TRAIN_SCANS,
+        cfg=preprocess_cfg("align"),
     script:
         "../scripts/align.py"
 
@@ -92,12 +94,12 @@ rule register:
         code=lib("align", "io", "preprocess"),
     output:
         update("results/align/{scan}.json"),
-    params:
-        cfg=preprocess_cfg("align"),
-    wildcard_constraints:
-        scan=_test_scan_regex(),
     log:
         "logs/align/{scan}.log",
+    wildcard_constraints:
+        scan=_test_scan_regex(),
+    params:
+        cfg=preprocess_cfg("align"),
     script:
         "../scripts/register.py"
 
@@ -119,12 +121,12 @@ rule close:
         head="results/preprocessed/{scan}/head.ply",
         transform="results/preprocessed/{scan}/transform.json",
         landmarks="results/preprocessed/{scan}/landmarks.json",
-    params:
-        cfg=preprocess_cfg("close"),
     log:
         "logs/close/{scan}.log",
     benchmark:
         "benchmarks/close/{scan}.tsv"
+    params:
+        cfg=preprocess_cfg("close"),
     script:
         "../scripts/close.py"
 
@@ -137,10 +139,10 @@ rule qa_render:
         code=lib("qa", "render", "io", "preprocess"),
     output:
         "results/qa/preprocess/{scan}.png",
-    params:
-        size=PREPROCESS_CFG.qa.size,
     log:
         "logs/qa/preprocess/{scan}.log",
+    params:
+        size=PREPROCESS_CFG.qa.size,
     script:
         "../scripts/qa_render.py"
 
@@ -156,12 +158,12 @@ rule qa_preprocess:
     output:
         grid="results/qa/preprocess_grid.png",
         table="results/qa/preprocess.tsv",
+    log:
+        "logs/qa/preprocess.log",
     params:
         scans=ALL_SCANS,
         splits=[SHEET.loc[s, "split"] for s in ALL_SCANS],
         cols=PREPROCESS_CFG.qa.cols,
-    log:
-        "logs/qa/preprocess.log",
     script:
         "../scripts/qa_preprocess.py"
 

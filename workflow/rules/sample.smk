@@ -1,4 +1,5 @@
-# SDF + colour samples (issue 4): one npz per scan of the sheet, train and test alike.
+# SDF + colour samples (issue 4): one npz per scan of the sheet, train and test alike
+# (sample_targets() is in common.smk).
 from i3dmm.config import from_mapping
 from i3dmm.sampling import SamplingConfig
 
@@ -18,12 +19,10 @@ rule sample:
         "logs/sample/{scan}.log",
     benchmark:
         "benchmarks/sample/{scan}.tsv"
+    conda:
+        CONDA_ENV
     threads: 2
     params:
         cfg=stage_config("sampling"),
     script:
         "../scripts/sample.py"
-
-
-def sample_targets():
-    return expand("results/samples/{scan}.npz", scan=ALL_SCANS)

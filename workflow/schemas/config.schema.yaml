@@ -19,14 +19,74 @@ properties:
         type: integer
         default: 0
         description: Seed of the generator; same seed, identical files.
+      n_train_subjects: {type: integer, minimum: 0, description: Training subjects (s01, s02, ...).}
+      n_test_subjects: {type: integer, minimum: 0, description: Unseen test subjects.}
+      train_expressions:
+        type: array
+        items: {type: string}
+        description: Expressions of each training subject in its own hairstyle (first = neutral).
+      test_expressions:
+        type: array
+        items: {type: string}
+        description: Expressions of the test subjects; none of them may be a training expression.
+      extra_hairstyles:
+        type: array
+        items: {type: string, enum: [short, long, cap1, cap2]}
+        description: Extra neutral scans of each training subject in these hairstyles.
+      long_every: {type: integer, minimum: 0, description: Every n-th subject has long hair.}
+      extra_long: {type: boolean, description: Odd short-haired training subjects get a neutral long scan.}
+      vertices: {type: integer, minimum: 5000, description: Target vertices per raw scan (+-10%).}
+      texture_size: {type: integer, minimum: 64, description: Texture image side (pixels).}
+      image_width: {type: integer, minimum: 32, description: Front photo width (pixels).}
+      image_height: {type: integer, minimum: 32, description: Front photo height (pixels).}
+      noise_mm: {type: number, minimum: 0, description: Surface noise on skin (mm, along the normal).}
+      hair_noise_mm: {type: number, minimum: 0, description: Surface noise in hair (mm).}
+      max_rotation_deg: {type: number, minimum: 0, description: Pose rotation bound per axis (degrees).}
+      max_translation_mm: {type: number, minimum: 0, description: Pose translation bound per axis (mm).}
+      face_2d_noise_px: {type: number, minimum: 0, description: Noise of face_2d (pixels per coordinate).}
+      landmark_noise_mm: {type: number, minimum: 0, description: Noise of face_3d and ears_3d (mm).}
+      cm_fraction: {type: number, minimum: 0, maximum: 1, description: Fraction of scans in centimetres.}
+      face_3d_fraction: {type: number, minimum: 0, maximum: 1, description: Fraction of scans with face_3d.}
+      detect_fraction: {type: number, minimum: 0, maximum: 1, description: Fraction with image + camera only.}
+      debris: {type: integer, minimum: 0, description: Maximum debris pieces per scan.}
   landmarks:
     type: object
     default: {}
-    description: Landmark lifting and detection settings.
+    description: Landmark lifting and detection settings (i3dmm.landmarks.LandmarkConfig).
+    properties:
+      eye_span_mm:
+        type: array
+        description: Plausible outer-eye-corner distance (mm); outside it units are wrong.
+      mesh_size_mm:
+        type: array
+        description: Plausible bounding-box diagonal (mm) of a raw scan.
+      collinear_tol:
+        type: number
+        description: Face landmarks with 2nd/1st singular value below this are collinear.
+      detector_upsample:
+        type: integer
+        description: Upsampling steps of dlib's face detector (detect mode only).
   preprocess:
     type: object
     default: {}
-    description: Cropping, alignment, hole closing and normalisation settings.
+    description: >
+      Cropping, alignment, hole closing, normalisation and QA settings
+      (i3dmm.preprocess.PreprocessConfig; sub-sections crop, align, close, qa).
+    properties:
+      crop:
+        type: object
+        description: i3dmm.crop.CropConfig (min_piece_fraction, min_vertices).
+      align:
+        type: object
+        description: >
+          i3dmm.align.AlignConfig (origin_offset_mm, use_ears, pitch_deg, mm_per_unit,
+          cube_margin, scale_step_mm, tol_mm, tol_deg).
+      close:
+        type: object
+        description: i3dmm.closing.CloseConfig (patch_drop_mm, merge_tol_mm).
+      qa:
+        type: object
+        description: i3dmm.qa.QAConfig (size, cols).
   sampling:
     type: object
     default: {}
@@ -82,11 +142,35 @@ properties:
   model:
     type: object
     default: {}
-    description: Network sizes and latent dimensions.
+    description: >
+      Network sizes and latent dimensions (i3dmm.model.ModelConfig, checked there in depth).
+    properties:
+      n_frequencies: {type: integer, minimum: 0, description: "Positional-encoding frequencies."}
+      ref_hidden: {type: array, items: {type: integer}, description: "RefNet hidden widths."}
+      deform_hidden: {type: array, items: {type: integer}, description: "DeformNet hidden widths."}
+      deform_latent_in: {type: array, items: {type: integer}, description: "DeformNet layers re-fed [z_geo, x]."}
+      color_hidden: {type: array, items: {type: integer}, description: "ColorNet hidden widths."}
+      color_latent_in: {type: array, items: {type: integer}, description: "ColorNet layers re-fed [z_col, x]."}
+      geo_id_dim: {type: integer, minimum: 1, description: "geoId latent size."}
+      geo_ex_dim: {type: integer, minimum: 1, description: "geoEx latent size."}
+      geo_h_dim: {type: integer, minimum: 1, description: "geoH latent size."}
+      col_id_dim: {type: integer, minimum: 1, description: "colId latent size."}
+      col_h_dim: {type: integer, minimum: 1, description: "colH latent size."}
+      weight_norm: {type: boolean, description: "Weight normalisation on every layer."}
+      ref_tanh: {type: boolean, description: "tanh on the RefNet output."}
+      latent_init_std: {type: number, minimum: 0, description: "Std of the latent initialisation."}
   train:
     type: object
     default: {}
-    description: Training settings.
+    description: >
+      Training settings (i3dmm.train.TrainConfig, checked there in depth; see the comments in
+      config/config.yaml).
+    properties:
+      epochs: {type: integer, minimum: 1, description: "Joint-training epochs."}
+      scans_per_batch: {type: integer, minimum: 1, description: "K scans per mini-batch."}
+      samples_per_scan: {type: integer, minimum: 1, description: "S samples per scan and batch."}
+      processes: {type: integer, minimum: 1, description: "torchrun processes (DDP)."}
+      precision: {enum: [auto, bf16, fp32], description: "bf16 autocast or fp32."}
   fit:
     type: object
     default: {}

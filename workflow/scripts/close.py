@@ -7,13 +7,17 @@ from i3dmm.preprocess import run_close
 
 log = setup_logging(snakemake.log[0], "close")
 cfg = from_mapping(CloseConfig, snakemake.params.cfg, prefix="preprocess.close.")
-run_close(
-    snakemake.wildcards.scan,
-    snakemake.input.cropped,
-    snakemake.input.landmarks,
-    snakemake.input.align,
-    cfg,
-    snakemake.output.head,
-    snakemake.output.transform,
-    snakemake.output.landmarks,
-)
+try:
+    run_close(
+        snakemake.wildcards.scan,
+        snakemake.input.cropped,
+        snakemake.input.landmarks,
+        snakemake.input.align,
+        cfg,
+        snakemake.output.head,
+        snakemake.output.transform,
+        snakemake.output.landmarks,
+    )
+except Exception:  # the cause goes to the rule's log, then the job fails
+    log.exception("%s failed", snakemake.rule)
+    raise

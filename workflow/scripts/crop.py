@@ -7,10 +7,14 @@ from i3dmm.preprocess import run_crop
 
 log = setup_logging(snakemake.log[0], "crop")
 cfg = from_mapping(CropConfig, snakemake.params.cfg, prefix="preprocess.crop.")
-run_crop(
-    snakemake.wildcards.scan,
-    snakemake.input.mesh,
-    snakemake.input.landmarks,
-    cfg,
-    snakemake.output[0],
-)
+try:
+    run_crop(
+        snakemake.wildcards.scan,
+        snakemake.input.mesh,
+        snakemake.input.landmarks,
+        cfg,
+        snakemake.output[0],
+    )
+except Exception:  # the cause goes to the rule's log, then the job fails
+    log.exception("%s failed", snakemake.rule)
+    raise

@@ -7,10 +7,14 @@ from i3dmm.preprocess import run_lift
 
 log = setup_logging(snakemake.log[0], "lift_landmarks")
 cfg = from_mapping(LandmarkConfig, snakemake.params.cfg)
-run_lift(
-    snakemake.wildcards.scan,
-    snakemake.input.mesh,
-    snakemake.input.landmarks,
-    cfg,
-    snakemake.output[0],
-)
+try:
+    run_lift(
+        snakemake.wildcards.scan,
+        snakemake.input.mesh,
+        snakemake.input.landmarks,
+        cfg,
+        snakemake.output[0],
+    )
+except Exception:  # the cause goes to the rule's log, then the job fails
+    log.exception("%s failed", snakemake.rule)
+    raise

@@ -1,0 +1,332 @@
+"""Synthetic raw-scan generator: contract, geometry, truth, determinism."""
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from i3dmm import synthetic as S
+from i3dmm.config import from_mapping
+from i3dmm.contract import SCAN_ID, UNITS_TO_MM
+from i3dmm.io import load_mesh, read_json, read_npz, read_raw_landmarks, read_sheet
+
+TINY = dict(
+    n_train_subjects=1,
+    n_test_subjects=1,
+    train_expressions=("neutral", "mouth_open"),
+    test_expressions=("smile",),
+    extra_hairstyles=("cap1",),
+    vertices=22000,
+    texture_size=256,
+    image_width=256,
+    image_height=320,
+    cm_fraction=0.4,
+    face_3d_fraction=0.4,
+)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("synth")
+    cfg = S.SynthConfig(**TINY)
+    sheet = S.generate_dataset(cfg, out)
+    return cfg, out, sheet
+
+
+@pytest.fixture(scope="module")
+def template():
+    return S.build_template()
+
+
+def _crop_sides(points: np.ndarray, lm: np.ndarray) -> np.ndarray:
+    """Signed distance to the paper's crop plane; negative = the kept (face) side."""
+    v = lm[4] - lm[:4].mean(0)
+    n = v / np.linalg.norm(v)
+    return (points - (lm[7] + v / 2)) @ n
+
+
+def test_sheet_and_files(tiny):
+    cfg, out, sheet = tiny
+    assert sheet.equals(read_sheet(out / "scans.tsv"))
+    assert list(sheet["scan"]) == [
+        "s01_neutral_short",
+        "s01_mouth_open_short",
+        "s01_neutral_cap1",
+        "s01_neutral_long",
+        "s02_smile_short",
+    ]
+    assert set(sheet["split"]) == {"train", "test"}
+    assert all(SCAN_ID.match(s) for s in sheet["scan"])
+    for scan in sheet["scan"]:
+        assert (out / "scans" / scan / "front.png").exists()
+        assert (out / "scans" / scan / "mesh.png").exists()
+        assert (out / "truth" / f"{scan}.json").exists()
+    assert (out / "truth" / "template.ply").exists()
+
+
+def test_meshes_load_open_textured_and_sized(tiny):
+    import open3d as o3d
+
+    cfg, out, sheet = tiny
+    for scan, row in sheet.iterrows():
+        mesh = load_mesh(row["mesh"], scan)
+        truth = read_json(out / "truth" / f"{scan}.json")
+        n_main = len(mesh.vertices) - truth["params"]["n_debris_vertices"]
+        assert 0.88 * cfg.vertices <= n_main <= 1.12 * cfg.vertices
+        assert mesh.visual.kind == "texture" and mesh.visual.uv.shape == (len(mesh.vertices), 2)
+        assert not mesh.is_watertight
+        o3 = o3d.io.read_triangle_mesh(row["mesh"], True)
+        assert len(o3.triangles) == len(mesh.faces) and o3.has_textures()
+        # head height (crown to chin, hair included) in the canonical frame
+        pose = np.array(truth["pose"])
+        can = (mesh.vertices - pose[:3, 3]) @ np.linalg.inv(pose[:3, :3]).T
+        lm = np.array(truth["landmarks_canonical"], dtype=float)
+        top = can[:n_main, 1].max()
+        assert 180.0 <= top - lm[7, 1] <= 250.0, scan
+        # shoulders: much wider than the head
+        assert np.ptp(can[:n_main, 0]) > 330.0
+
+
+def test_default_config_sizes():
+    cfg = S.SynthConfig()
+    assert 20000 <= 0.9 * cfg.vertices and 1.1 * cfg.vertices <= 60000
+    specs = S.dataset_specs(cfg)
+    assert 35 <= len(specs) <= 45
+    train = {(s.expression) for s in specs if s.split == "train"}
+    test = {(s.expression) for s in specs if s.split == "test"}
+    assert not train & test
+    assert {s.hairstyle for s in specs} == {"short", "long", "cap1", "cap2"}
+    assert len({s.scan for s in specs}) == len(specs)
+
+
+def test_truth_pose_maps_landmarks_within_noise(tiny):
+    cfg, out, sheet = tiny
+    kinds = set()
+    for scan, row in sheet.iterrows():
+        truth = read_json(out / "truth" / f"{scan}.json")
+        lm = read_raw_landmarks(scan, row["landmarks"])
+        pose = np.array(truth["pose"])
+        scale = 1.0 / UNITS_TO_MM[truth["units"]]
+        assert lm.units == truth["units"]
+        sv = np.linalg.svd(pose[:3, :3], compute_uv=False)
+        assert np.allclose(sv, scale)
+        assert np.linalg.det(pose[:3, :3]) > 0
+        assert np.linalg.norm(pose[:3, 3]) / scale <= cfg.max_translation_mm * np.sqrt(3)
+        can = np.array(truth["landmarks_canonical"], dtype=float)
+        raw = np.array(truth["landmarks_3d"], dtype=float)
+        mapped = can @ pose[:3, :3].T + pose[:3, 3]
+        assert np.allclose(mapped, raw, equal_nan=True)
+        noise_3d = 5 * cfg.landmark_noise_mm * scale
+        if lm.face_3d is not None:
+            kinds.add("3d")
+            assert np.abs(lm.face_3d - mapped[:8]).max() < noise_3d
+        else:
+            kinds.add("2d")
+            assert (
+                np.abs(lm.camera.project(mapped[:8]) - lm.face_2d).max() < 5 * cfg.face_2d_noise_px
+            )
+        if row["hairstyle"] == "long":
+            assert np.isnan(lm.ears_3d).all() and np.isnan(raw[8:]).all()
+        else:
+            assert np.abs(lm.ears_3d - mapped[8:]).max() < noise_3d
+        kinds.add(truth["units"])
+    assert kinds == {"2d", "3d", "mm", "cm"}  # both paths occur with this seed
+
+
+def test_front_image_shows_the_face(tiny):
+    from i3dmm.io import read_image
+
+    cfg, out, sheet = tiny
+    for scan, row in sheet.iterrows():
+        lm = read_raw_landmarks(scan, row["landmarks"])
+        img = read_image(lm.image)
+        assert img.shape == (cfg.image_height, cfg.image_width, 3)
+        truth = read_json(out / "truth" / f"{scan}.json")
+        px = lm.camera.project(np.array(truth["landmarks_3d"], dtype=float)[:8])
+        assert (px > 0).all() and (px[:, 0] < cfg.image_width).all()
+        assert (px[:, 1] < cfg.image_height).all()
+        # the subject's right eye is on the image left, the nose between the eyes
+        assert px[0, 0] < px[1, 0] < px[4, 0] < px[2, 0] < px[3, 0]
+        assert px[1, 1] < px[4, 1] < px[5, 1] < px[7, 1]
+        bg = img[2, 2].astype(int)
+        nose = img[int(round(px[4, 1])), int(round(px[4, 0]))].astype(int)
+        assert np.abs(nose - bg).sum() > 30
+
+
+def test_dense_correspondence_at_landmarks(tiny):
+    from scipy.spatial import cKDTree
+
+    cfg, out, sheet = tiny
+    tpl_lm = np.array(read_json(out / "truth" / "template.json")["landmarks"], dtype=float)
+    for scan, row in sheet.iterrows():
+        mesh = load_mesh(row["mesh"], scan)
+        truth = read_json(out / "truth" / f"{scan}.json")
+        arrays = read_npz(out / "truth" / f"{scan}.npz")
+        tp = arrays["template_points"]
+        assert tp.shape == (len(mesh.vertices), 3) and tp.dtype == np.float32
+        n_debris = truth["params"]["n_debris_vertices"]
+        assert np.isfinite(tp[: len(tp) - n_debris]).all()
+        assert np.isnan(tp[len(tp) - n_debris :]).all()
+        raw = np.array(truth["landmarks_3d"], dtype=float)
+        ok = np.isfinite(raw[:, 0])
+        _, idx = cKDTree(mesh.vertices[: len(tp) - n_debris]).query(raw[ok])
+        # the vertex nearest a true landmark corresponds to the template's landmark
+        assert np.linalg.norm(tp[idx] - tpl_lm[ok], axis=1).max() < 6.0, scan
+
+
+def test_debris_are_small_separate_pieces(tiny):
+    import trimesh
+
+    cfg, out, sheet = tiny
+    found = 0
+    for scan, row in sheet.iterrows():
+        mesh = load_mesh(row["mesh"], scan)
+        truth = read_json(out / "truth" / f"{scan}.json")
+        parts = mesh.split(only_watertight=False)
+        sizes = sorted(len(p.vertices) for p in parts)
+        assert len(parts) == 1 + truth["params"]["n_debris"]
+        assert sum(sizes[:-1]) == truth["params"]["n_debris_vertices"]
+        found += truth["params"]["n_debris"]
+        assert isinstance(parts[0], trimesh.Trimesh)
+    assert found > 0
+
+
+def test_crop_plane_cuts_the_neck_on_generated_scans(tiny):
+    cfg, out, sheet = tiny
+    for scan, row in sheet.iterrows():
+        mesh = load_mesh(row["mesh"], scan)
+        truth = read_json(out / "truth" / f"{scan}.json")
+        v = read_npz(out / "truth" / f"{scan}.npz")["param_uv"][:, 1]
+        sd = _crop_sides(mesh.vertices, np.array(truth["landmarks_3d"], dtype=float))
+        assert (sd[v <= S.NECK_V[0]] < 0).all(), scan  # whole head (and face) kept
+        assert (sd[v >= S.NECK_V[1]] > 0).all(), scan  # shoulders dropped
+
+
+def test_crop_plane_cuts_the_neck_for_random_subjects_and_all_expressions(template):
+    u, v, _ = S.ring_params(template, 6000, None)
+    lu, lv = template.landmark_uv.T
+    margins = []
+    for k in range(6):
+        sp = S.sample_subject(np.random.default_rng([123, 0, k]))
+        for expr in S.EXPRESSIONS:
+            X = S.surface_points(template, sp, expr, "short", u, v)
+            lm = S.surface_points(template, sp, expr, "short", lu, lv)
+            nose = lm[4] - lm[:4].mean(0)
+            assert 38.0 < -nose[1] < 50.0 and 15.0 < nose[2] < 30.0  # realistic nose
+            sd = _crop_sides(X, lm)
+            margins.append((-sd[v <= S.NECK_V[0]].max(), sd[v >= S.NECK_V[1]].min()))
+    margins = np.array(margins)
+    assert margins.min() > 10.0  # mm of slack on both sides of the plane
+
+
+def test_template_mesh_is_an_oriented_open_disc(template):
+    import trimesh
+
+    mesh = S.template_mesh(template, 8000)
+    edges = mesh.edges_sorted
+    uniq, counts = np.unique(edges, axis=0, return_counts=True)
+    assert counts.max() == 2  # manifold
+    boundary = uniq[counts == 1]
+    assert len(mesh.vertices) - len(uniq) + len(mesh.faces) == 1  # Euler characteristic: disc
+    # the only boundary is the bottom ring
+    assert np.allclose(mesh.vertices[np.unique(boundary), 1], -380.0, atol=1.0)
+    # faces point outward (away from the vertical axis / up at the crown)
+    c = mesh.triangles_center
+    radial = c - np.array([0.0, 0.0, -10.0]) * [0, 0, 1]
+    radial[:, 1] = np.where(c[:, 1] > 60, c[:, 1] - 0.0, 0.0)
+    assert np.mean(np.sum(mesh.face_normals * radial, axis=1) > 0) > 0.97
+    assert isinstance(mesh.visual, trimesh.visual.ColorVisuals)
+
+
+def test_expressions_deform_the_face(template):
+    sp = S.mean_subject()
+    lu, lv = template.landmark_uv.T
+
+    def lm(expr):
+        return S.surface_points(template, sp, expr, "short", lu, lv)
+
+    neutral, open_, smile = lm("neutral"), lm("mouth_open"), lm("smile")
+    assert open_[7, 1] < neutral[7, 1] - 8.0  # chin drops
+    assert np.allclose(open_[:5], neutral[:5])  # eyes and nose stay
+    assert (smile[5:7, 1] > neutral[5:7, 1] + 3.0).all()  # mouth corners up
+    # the open mouth is a cavity: the lip-line centre lies deep behind the neutral lips
+    u0, v0 = np.array([0.0]), np.array([lv[5]])
+    n_pt = S.surface_points(template, sp, "neutral", "short", u0, v0)
+    o_pt = S.surface_points(template, sp, "mouth_open", "short", u0, v0)
+    assert o_pt[0, 2] < n_pt[0, 2] - 12.0
+
+
+def test_ears_protrude_unless_long_hair_covers_them(template):
+    sp = S.mean_subject()
+    lu, lv = template.landmark_uv.T
+    centre_u = np.array([lu[8:12].mean(), lu[12:16].mean()])
+    centre_v = np.array([lv[8:12].mean(), lv[12:16].mean()])
+    head = S.base_surface(S.subject_rings(sp), centre_u, centre_v)
+    ears = S.surface_points(template, sp, "neutral", "short", centre_u, centre_v)
+    # displacement outward beyond the head side, for the left (+x) and right (-x) ear
+    assert ears[0, 0] > head[0, 0] + 3.0 and ears[1, 0] < head[1, 0] - 3.0
+    rim = S.surface_points(template, sp, "neutral", "short", lu[8:], lv[8:])
+    base = S.base_surface(S.subject_rings(sp), lu[8:], lv[8:])
+    assert (np.abs(rim[:, 0]) > np.abs(base[:, 0]) + 8.0).all()
+    hair = S.surface_points(template, sp, "neutral", "long", lu[8:], lv[8:])
+    assert (np.abs(hair[:, 0]) > np.abs(rim[:, 0])).all()  # hair lies over the ears
+
+
+def _digest(folder: Path) -> dict:
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+def test_same_seed_identical_files_different_seed_different(tmp_path):
+    one = dict(
+        TINY,
+        n_test_subjects=0,
+        train_expressions=("smile",),
+        test_expressions=(),
+        extra_hairstyles=(),
+        extra_long=False,
+        vertices=8000,
+        texture_size=128,
+        image_width=96,
+        image_height=120,
+    )
+    cfg = S.SynthConfig(**one)
+    S.generate_dataset(cfg, tmp_path / "a")
+    S.generate_dataset(cfg, tmp_path / "b")
+    S.generate_dataset(S.SynthConfig(**dict(one, seed=1)), tmp_path / "c")
+    a, b, c = (_digest(tmp_path / k) for k in "abc")
+    assert len(a) == 10 and a == b
+    assert a.keys() == c.keys()
+    for name in ("scans/s01_smile_short/mesh.obj", "scans/s01_smile_short/mesh.png"):
+        assert a[name] != c[name]
+    assert a["scans/s01_smile_short/front.png"] != c["scans/s01_smile_short/front.png"]
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="unseen"):
+        S.SynthConfig(train_expressions=("neutral", "smile"), test_expressions=("smile",)).check()
+    with pytest.raises(ValueError, match="unknown expressions"):
+        S.SynthConfig(train_expressions=("neutral", "yawn")).check()
+    with pytest.raises(ValueError, match="cm_fraction"):
+        S.SynthConfig(cm_fraction=1.5).check()
+    with pytest.raises(ValueError, match="unknown config keys"):
+        from_mapping(S.SynthConfig, {"subjects": 3})
+    cfg = from_mapping(S.SynthConfig, {"out": "x", "seed": 3, "train_expressions": ["neutral"]})
+    assert cfg.seed == 3 and cfg.train_expressions == ("neutral",)
+
+
+def test_contact_sheet_of_generated_scans(tiny):
+    from i3dmm.render import contact_sheet
+
+    cfg, out, sheet = tiny
+    img = contact_sheet(sheet, max_tiles=4, cols=2, tile=(80, 100))
+    assert img.dtype == np.uint8 and img.shape == (2 * 102 + 2, 2 * 82 + 2, 3)
+    # every tile shows something besides the white background
+    for r in range(2):
+        for c in range(2):
+            tile = img[2 + r * 102 : 2 + r * 102 + 100, 2 + c * 82 : 2 + c * 82 + 80]
+            assert (tile.astype(int).sum(2) < 600).mean() > 0.1

@@ -1,0 +1,24 @@
+"""Adapter: model.pt + a scan's samples -> i3dmm.apps.run_completion -> completed head."""
+
+import torch
+
+from i3dmm.apps import AppsConfig, run_completion
+from i3dmm.config import from_mapping
+from i3dmm.extract import ExtractConfig
+from i3dmm.fit import FitConfig, pick_device
+from i3dmm.log import setup_logging
+
+setup_logging(snakemake.log[0], "apps")
+torch.set_num_threads(snakemake.threads)
+par, inp, out = snakemake.params, snakemake.input, snakemake.output
+run_completion(
+    inp.model,
+    inp.samples,
+    snakemake.wildcards.hairstyle,
+    out.mesh,
+    out.latents,
+    from_mapping(AppsConfig, par.cfg, prefix="apps."),
+    from_mapping(FitConfig, par.fit, prefix="fit."),
+    from_mapping(ExtractConfig, par.extract, prefix="extract."),
+    pick_device(),
+)

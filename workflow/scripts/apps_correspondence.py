@@ -1,0 +1,18 @@
+"""Adapter: test fits + truth -> i3dmm.apps.run_correspondence -> table, histogram, summary."""
+
+import torch
+
+from i3dmm.apps import AppsConfig, run_correspondence
+from i3dmm.config import from_mapping
+from i3dmm.fit import pick_device
+from i3dmm.log import setup_logging
+
+setup_logging(snakemake.log[0], "apps")
+torch.set_num_threads(snakemake.threads)
+inp = snakemake.input
+kinds = {"latents": "latents", "mesh": "meshes", "transform": "transforms"}
+kinds |= {"landmarks": "landmarks", "raw": "raw", "truth": "truth"}
+scans = {s: {k: inp[v][i] for k, v in kinds.items()} for i, s in enumerate(snakemake.params.scans)}
+out = snakemake.output
+cfg = from_mapping(AppsConfig, snakemake.params.cfg, prefix="apps.")
+run_correspondence(inp.model, scans, out.table, out.png, out.summary, cfg, pick_device())

@@ -1,0 +1,16 @@
+"""Adapter: model.pt + one fit -> i3dmm.apps.run_edits -> a mesh per edit + figure."""
+
+import torch
+
+from i3dmm.apps import AppsConfig, run_edits
+from i3dmm.config import from_mapping
+from i3dmm.extract import ExtractConfig
+from i3dmm.fit import pick_device
+from i3dmm.log import setup_logging
+
+setup_logging(snakemake.log[0], "apps")
+torch.set_num_threads(snakemake.threads)
+cfg = from_mapping(AppsConfig, snakemake.params.cfg, prefix="apps.")
+extract = from_mapping(ExtractConfig, snakemake.params.extract, prefix="extract.")
+inp, out = snakemake.input, snakemake.output
+run_edits(inp.model, inp.latents, list(cfg.edits), out.meshes, out.png, cfg, extract, pick_device())

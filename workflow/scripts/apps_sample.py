@@ -1,0 +1,26 @@
+"""Adapter: model.pt -> i3dmm.apps.run_sampling -> random heads (meshes, codes, figure)."""
+
+import torch
+
+from i3dmm.apps import AppsConfig, run_sampling
+from i3dmm.config import from_mapping
+from i3dmm.extract import ExtractConfig
+from i3dmm.fit import pick_device
+from i3dmm.log import setup_logging
+
+setup_logging(snakemake.log[0], "apps")
+torch.set_num_threads(snakemake.threads)
+cfg = from_mapping(AppsConfig, snakemake.params.cfg, prefix="apps.")
+extract = from_mapping(ExtractConfig, snakemake.params.extract, prefix="extract.")
+out = snakemake.output
+run_sampling(
+    snakemake.input.model,
+    cfg.n_samples,
+    cfg.seed,
+    list(out.meshes),
+    out.png,
+    out.codes,
+    cfg,
+    extract,
+    pick_device(),
+)

@@ -1,0 +1,21 @@
+"""Adapter: two fits + model.pt -> i3dmm.apps.run_texture_transfer -> figure + mesh."""
+
+import torch
+
+from i3dmm.apps import AppsConfig, run_texture_transfer
+from i3dmm.config import from_mapping
+from i3dmm.fit import pick_device
+from i3dmm.log import setup_logging
+
+setup_logging(snakemake.log[0], "apps")
+torch.set_num_threads(snakemake.threads)
+inp = snakemake.input
+run_texture_transfer(
+    inp.model,
+    {"latents": inp.latents_a, "mesh": inp.mesh_a},
+    {"latents": inp.latents_b, "mesh": inp.mesh_b},
+    snakemake.output.png,
+    snakemake.output.mesh,
+    from_mapping(AppsConfig, snakemake.params.cfg, prefix="apps."),
+    pick_device(),
+)
