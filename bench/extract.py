@@ -4,7 +4,8 @@
         [--model results/model/model.pt [--device cuda]]
 
 Without ``--model`` the SDF is an analytic head-like shape (an ellipsoid skull smoothly
-joined to a nose and two ear discs); with it, the trained model at its mean training codes.
+joined to a nose and two ear discs), clipped at +-``--clamp`` as a network trained on clamped
+SDFs sees it; with ``--model``, the trained model at its mean training codes.
 Prints one line per method and the Chamfer distance between the two meshes in voxels
 (the issue asks for < 0.1 voxel and >= 5x fewer evaluations / less time at 256^3).
 """
@@ -59,15 +60,30 @@ def main() -> None:
     parser.add_argument("--resolution", type=int, default=256)
     parser.add_argument("--coarse", type=int, default=32)
     parser.add_argument("--band", type=float, default=1.5)
+    parser.add_argument(
+        "--clamp",
+        type=float,
+        default=0.1,
+        help="SDF clamp: the analytic SDF is clipped to +-clamp like a trained network (0: exact)",
+    )
     parser.add_argument("--batch", type=int, default=262144)
     parser.add_argument("--model", help="model.pt: use the trained model at the mean codes")
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
-    sdf = model_sdf(args.model, args.device) if args.model else head_sdf
+    if args.model:
+        sdf = model_sdf(args.model, args.device)
+    elif args.clamp > 0:
+
+        def sdf(p):
+            return np.clip(head_sdf(p), -args.clamp, args.clamp)
+
+    else:
+        sdf = head_sdf
     cfg = ExtractConfig(
         resolution=args.resolution,
         coarse_resolution=args.coarse,
         band=args.band,
+        sdf_clamp=args.clamp,
         batch_points=args.batch,
     )
     out = {}

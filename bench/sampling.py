@@ -1,7 +1,7 @@
 """Benchmark of SDF + colour sampling (issue 4): samples/s, memory, agreement with other SDFs.
 
 Usage: .venv/bin/python bench/sampling.py [--mesh head.ply --landmarks landmarks.json]
-       [--samples 500000] [--repeats 3] [--subdivide 1] [--m2s-points 10000000]
+       [--samples 500000] [--repeats 5] [--subdivide 0] [--m2s-points 10000000] [--skip-m2s]
 
 Without --mesh it builds a watertight head: the ICT-FaceKit neutral skin with its neck cut
 capped (read from ../shared/data at run time, never copied), or, where that is absent, an
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import os
 import resource
 import time
 import tracemalloc
@@ -123,13 +124,19 @@ def normalised_head(subdivide: int) -> tuple[trimesh.Trimesh, np.ndarray, str]:
     return mesh, lm, name
 
 
-def best_of(fn, repeats: int) -> tuple[float, object]:
-    """Best wall time of ``repeats`` calls (the cores are shared) and the last result."""
+CPU: dict[str, float] = {}  # label -> CPU seconds of the best run (filled by best_of)
+
+
+def best_of(fn, repeats: int, label: str = "") -> tuple[float, object]:
+    """Best wall time of ``repeats`` calls (the cores are shared) and the last result; the CPU
+    time (all threads) of the best call goes to ``CPU[label]``."""
     best, out = float("inf"), None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
+        wall = time.perf_counter() - t0
+        if wall < best:
+            best, CPU[label] = wall, time.process_time() - c0
     return best, out
 
 
@@ -175,9 +182,10 @@ def main() -> None:
     _, traced = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     rss1 = rss_mb()
-    t_ours, out = best_of(lambda: sample_scan(mesh, lm, cfg, "bench"), args.repeats)
+    label = "i3dmm.sampling: sample + SDF + colour"
+    t_ours, out = best_of(lambda: sample_scan(mesh, lm, cfg, "bench"), args.repeats, label)
     n = len(out["sdf"])
-    rows.append(("i3dmm.sampling: sample + SDF + colour", n, t_ours))
+    rows.append((label, n, t_ours))
     counts = np.bincount(out["kind"], minlength=3)
     print(f"kinds uniform/landmark/cube: {counts.tolist()}, inside {np.mean(out['sdf'] < 0):.3f}")
     print(
@@ -190,17 +198,22 @@ def main() -> None:
     scene = surface._scene(v, f)
     q = o3d.core.Tensor(pts)
     scene.compute_closest_points(q[:10])  # build the BVH outside the timing
-    t_raw, raw = best_of(lambda: scene.compute_signed_distance(q, nsamples=1), args.repeats)
-    rows.append(("open3d compute_signed_distance (raw)", n, t_raw))
-    t_raw3, raw3 = best_of(lambda: scene.compute_signed_distance(q, nsamples=3), args.repeats)
-    rows.append(("open3d compute_signed_distance nsamples=3", n, t_raw3))
+    label = "open3d compute_signed_distance (raw)"
+    t_raw, raw = best_of(lambda: scene.compute_signed_distance(q), args.repeats, label)
+    rows.append((label, n, t_raw))
+    label = "open3d compute_signed_distance nsamples=3"
+    t_raw3, raw3 = best_of(
+        lambda: scene.compute_signed_distance(q, nsamples=3), args.repeats, label
+    )
+    rows.append((label, n, t_raw3))
     raw3 = raw3.numpy()
     print(f"max |ours - open3d sdf| {np.abs(out['sdf'] - raw3).max():.2e}")
 
     rng = np.random.default_rng(0)
     sub = rng.choice(n, size=min(args.trimesh_queries, n), replace=False)
-    t_tm, tm_sdf = best_of(lambda: -trimesh.proximity.signed_distance(mesh, pts[sub]), 1)
-    rows.append(("trimesh proximity.signed_distance", len(sub), t_tm))
+    label = "trimesh proximity.signed_distance"
+    t_tm, tm_sdf = best_of(lambda: -trimesh.proximity.signed_distance(mesh, pts[sub]), 1, label)
+    rows.append((label, len(sub), t_tm))
     print(
         f"vs trimesh ({len(sub)} points): max |diff| {np.abs(out['sdf'][sub] - tm_sdf).max():.2e},"
         f" sign agreement {np.mean(np.sign(out['sdf'][sub]) == np.sign(tm_sdf)):.4f}"
@@ -228,13 +241,19 @@ def main() -> None:
         rows.append(("mesh-to-sdf sample_from_mesh+get_sdf (extrap.)", n, t_est))
 
     print()
-    print(f"| {'method':48s} | {'points':>8s} | {'seconds':>8s} | {'samples/s':>10s} | vs ours |")
-    print(f"|{'-' * 50}|{'-' * 10}|{'-' * 10}|{'-' * 12}|---------|")
+    print(f"1-minute load average at the end: {os.getloadavg()[0]:.2f} (2 cores)")
+    print(
+        f"| {'method':48s} | {'points':>8s} | {'wall s':>8s} | {'CPU s':>7s} | {'samples/s':>10s}"
+        " | ours is |"
+    )
+    print(f"|{'-' * 50}|{'-' * 10}|{'-' * 10}|{'-' * 9}|{'-' * 12}|---------|")
     ours_rate = n / t_ours
     for label, count, secs in rows:
         rate = count / secs
+        cpu = f"{CPU[label]:7.2f}" if label in CPU else f"{'':7s}"
         print(
-            f"| {label:48s} | {count:8d} | {secs:8.3f} | {rate:10.0f} | {ours_rate / rate:6.1f}x |"
+            f"| {label:48s} | {count:8d} | {secs:8.3f} | {cpu} | {rate:10.0f} "
+            f"| {ours_rate / rate:6.1f}x |"
         )
 
 

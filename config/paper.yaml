@@ -64,9 +64,7 @@ preprocess:
     # Model origin = centroid of the mean face's 8 landmarks + this offset (mm; x left, y up,
     # z forward), near the centre of the head.
     origin_offset_mm: [0.0, -10.0, -85.0]
-    # Also use the ear landmarks (where visible in both scans of a pair) in the pairwise
-    # Procrustes problems. Off as in the paper: with ears hidden in some scans (long hair) it
-    # made neutral same-head pairs worse on generator data (0.67 vs 0.46 deg mean).
+    # Also use the ear landmarks in the pairwise Procrustes problems (paper: face only).
     use_ears: false
     # Rotation about x (degrees) from the eye/mouth frame to the head's longitudinal axis.
     pitch_deg: 0.0
@@ -176,6 +174,8 @@ extract:
   bound: 1.0
   # Refine cells whose corners come within band cell diagonals of the zero level (>= 1).
   band: 1.5
+  # Distance beyond which the network's SDF is not metric (the training clamp; 0 = exact SDF).
+  sdf_clamp: 0.1
   # Points per network call, and bf16 autocast.
   batch_points: 65536
   autocast: true

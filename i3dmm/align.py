@@ -36,8 +36,8 @@ class AlignConfig:
     #: canonical axes (x left, y up, z forward): puts the origin near the head's centre.
     origin_offset_mm: tuple[float, float, float] = (0.0, -10.0, -85.0)
     #: Also use the ear landmarks (where visible in both scans of a pair) in the pairwise
-    #: Procrustes problems; the paper uses the 8 face landmarks only.
-    use_ears: bool = False
+    #: Procrustes problems; the paper uses the 8 face landmarks only (paper.yaml: false).
+    use_ears: bool = True
     #: Rotation (degrees) about x applied after the eye/mouth frame, so that y follows the
     #: head's longitudinal axis rather than the face plane (positive tilts the face up).
     pitch_deg: float = 0.0

@@ -540,7 +540,7 @@ def run_annotation(
     labelled raw scans, and the landmark errors against ``truths`` (scan -> truth JSON; may be
     empty). Returns the landmark error table."""
     from i3dmm import io
-    from i3dmm.render import draw_points, front_camera, render_mesh, tile_images
+    from i3dmm.render import draw_points, render_mesh, tile_images
 
     if source not in scans:
         raise ValueError(f"annotation source {source!r} is not among the fitted scans")
@@ -559,13 +559,12 @@ def run_annotation(
         )
         raw_labelled = labelled_mesh(s["raw"], ann.raw_labels)
         io.write_mesh(out_meshes[scan], raw_labelled)
-        cam = front_camera(raw_labelled, None, size, size)
-        img = render_mesh(raw_labelled, cam, size, size).image()
-        lm_raw = cr.apply_transform(
-            np.linalg.inv(np.asarray(s["transform"]["matrix"])), ann.landmarks_model
-        )
-        ok = np.isfinite(lm_raw).all(axis=1)
-        img = draw_points(img, cam.project(lm_raw[ok]), color=(255, 255, 0), radius=2.5)
+        view = raw_labelled.copy()
+        view.vertices = s["raw_model"]  # the raw scan in the model frame: a front view
+        cam = orbit_camera(0.0, 0.0, cfg.distance, cfg.fov_deg, size, size)
+        img = render_mesh(view, cam, size, size).image()
+        ok = np.isfinite(ann.landmarks_model).all(axis=1)
+        img = draw_points(img, cam.project(ann.landmarks_model[ok]), (255, 255, 0), radius=2.5)
         tiles.append(_labelled(img, scan))
         if scan in truths:
             tables.append(
@@ -592,11 +591,12 @@ def run_annotation(
     return table
 
 
-def _mesh_view(mesh, size: int) -> np.ndarray:
+def _mesh_view(mesh, size: int, cfg: AppsConfig | None = None) -> np.ndarray:
     """Front ray-cast view of a model-frame mesh (looking along -z), (size, size, 3) uint8."""
     from i3dmm.render import render_mesh
 
-    cam = orbit_camera(0.0, 0.0, 4.2, 30.0, size, size)
+    cfg = cfg or AppsConfig()
+    cam = orbit_camera(0.0, 0.0, cfg.distance, cfg.fov_deg, size, size)
     return render_mesh(mesh, cam, size, size).image()
 
 

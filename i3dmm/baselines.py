@@ -123,8 +123,9 @@ def correspond_template(
 
     ``template_points`` (V, 3) gives, for each of the scan's ``scan_verts`` (V, 3), its point on
     the template (template frame; NaN rows for vertices without one, e.g. debris); each of the
-    template's ``template_verts`` (T, 3) takes the scan vertex whose template point is nearest. Returns positions (T, 3) (the scan's frame)
-    and colours (T, 3) (``scan_colors`` (V, 3) uint8 -> [0, 1]).
+    template's ``template_verts`` (T, 3) takes the scan vertex whose template point is nearest.
+    Returns positions (T, 3) (the scan's frame) and colours (T, 3) (``scan_colors`` (V, 3)
+    uint8 -> [0, 1]).
     """
     template_points = np.asarray(template_points, float)
     scan_verts = np.asarray(scan_verts, float)
@@ -306,11 +307,25 @@ def nearest_baseline(test_mesh, test_landmarks: np.ndarray, train: dict, n_point
     return colored_mesh(verts, mesh.faces, mesh_colors(mesh)), info
 
 
+def restrict_to(mesh_faces: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Faces (F, 3) whose three vertices are all in ``keep`` (V,) bool, re-indexed to the kept
+    vertices -> (faces (F', 3), kept vertex indices (V',))."""
+    keep = np.asarray(keep, bool)
+    faces = np.asarray(mesh_faces)
+    new_index = np.full(len(keep), -1)
+    kept = np.flatnonzero(keep)
+    new_index[kept] = np.arange(len(kept))
+    ok = keep[faces].all(axis=1)
+    return new_index[faces[ok]], kept
+
+
 def pca_from_correspondences(
     template_mesh,
     template_landmarks: np.ndarray,
     scans: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
     components: int,
+    heads: list[np.ndarray] | None = None,
+    keep_tol: float = 0.02,
 ) -> PcaModel:
     """Build the PCA baseline from training scans with dense template correspondences.
 
@@ -329,9 +344,18 @@ def pca_from_correspondences(
         m = np.asarray(matrix, float)
         shapes.append(pos @ m[:3, :3].T + m[:3, 3])
         colors.append(col)
-    return build_pca_model(
-        np.stack(shapes), np.stack(colors), template_mesh.faces, lm_idx, components
-    )
+    shapes, colors = np.stack(shapes), np.stack(colors)
+    faces = np.asarray(template_mesh.faces)
+    if heads is not None:
+        if len(heads) != len(scans):
+            raise ValueError("heads must hold one point sample per scan")
+        inside = np.stack([nearest(x, h)[0] < keep_tol for x, h in zip(shapes, heads, strict=True)])
+        keep = inside.mean(axis=0) >= 0.5
+        keep[lm_idx] = True
+        faces, kept = restrict_to(faces, keep)
+        shapes, colors = shapes[:, kept], colors[:, kept]
+        lm_idx = np.searchsorted(kept, lm_idx)
+    return build_pca_model(shapes, colors, faces, lm_idx, components)
 
 
 def pca_baseline(model: PcaModel, test_mesh, test_landmarks: np.ndarray, cfg):

@@ -7,9 +7,11 @@ The grid covers the cube ``[-bound, bound]^3`` with ``resolution`` cells per axi
 level it only evaluates the new points inside cells that may hold the zero level, i.e. cells
 whose corners change sign or come within ``band`` cell diagonals of zero (an exact SDF changes by
 at most one diagonal across a cell, so ``band >= 1`` finds every surface cell; the margin above 1
-absorbs the network not being an exact SDF). Points outside those cells are filled by trilinear
-interpolation from the coarser level: they keep the sign of their cell, so marching cubes puts
-no triangles there, and the mesh equals the dense grid's mesh.
+absorbs the network not being an exact SDF). A network trained on SDFs clamped at ``t`` only
+knows that a point is at least ``t`` away, so levels whose threshold exceeds ``sdf_clamp`` refine
+everything: the savings come from the finer levels, where the work is. Points outside the
+flagged cells are filled by trilinear interpolation from the coarser level: they keep the sign
+of their cell, so marching cubes puts no triangles there, and the mesh equals the dense grid's.
 
 An SDF is any callable ``sdf_fn(points) -> values`` taking ``(M, 3)`` float32 numpy points in
 the model frame and returning ``(M,)`` signed distances (negative inside).
@@ -34,11 +36,15 @@ class ExtractConfig:
     resolution: int = 128
     #: Cells per axis of the first, dense level of the coarse-to-fine evaluator; must divide
     #: ``resolution`` by a power of two. Equal to ``resolution`` means the dense grid.
-    coarse_resolution: int = 16
+    coarse_resolution: int = 32
     #: Half side of the extraction cube in model units (the model frame fits [-1, 1]^3).
     bound: float = 1.0
     #: A cell is refined if a corner is within ``band`` cell diagonals of the zero level.
     band: float = 1.5
+    #: Distance beyond which the SDF is not metric (the training clamp t = 0.1: the network only
+    #: learns that such points are at least t away). Levels whose refinement threshold exceeds
+    #: it refine every cell of the flagged parents; 0 = an exact SDF (analytic shapes).
+    sdf_clamp: float = 0.1
     #: Points per network call.
     batch_points: int = 65536
     #: bf16 autocast for the network passes (as in training and fitting).
@@ -57,6 +63,8 @@ class ExtractConfig:
             raise ValueError(f"extract.bound must be > 0, got {self.bound}")
         if self.band < 1.0:
             raise ValueError(f"extract.band must be >= 1 (one cell diagonal), got {self.band}")
+        if self.sdf_clamp < 0:
+            raise ValueError(f"extract.sdf_clamp must be >= 0, got {self.sdf_clamp}")
         if self.batch_points < 1:
             raise ValueError(f"extract.batch_points must be >= 1, got {self.batch_points}")
 
@@ -144,7 +152,11 @@ def sparse_grid(sdf_fn: SdfFn, cfg: ExtractConfig) -> tuple[np.ndarray, GridStat
     voxel = 2.0 * cfg.bound / r
     while stride > 1:
         n = v.shape[0] - 1
-        cells = _surface_cells(v, cfg.band * math.sqrt(3.0) * stride * voxel)
+        threshold = cfg.band * math.sqrt(3.0) * stride * voxel
+        if 0 < cfg.sdf_clamp <= threshold:  # saturated values say nothing at this cell size
+            cells = np.ones((n, n, n), dtype=bool)
+        else:
+            cells = _surface_cells(v, threshold)
         # Points of the next (half-stride) grid inside flagged cells: 3x3x3 per cell.
         want = np.zeros((2 * n + 1,) * 3, dtype=bool)
         for a in range(3):

@@ -107,6 +107,7 @@ def sample_texture(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     y1 = np.minimum(y0 + 1, h - 1)
     fx = (x - x0)[:, None]
     fy = (y - y0)[:, None]
+
     def tex(yy, xx):
         return image[yy, xx].astype(np.float64)
 

@@ -186,7 +186,9 @@ def sample_in_spheres(
         out.append(keep)
         have += len(keep)
         if have >= count:
-            return np.concatenate(out)[:count]
+            # points come grouped by face: pick the ones to keep at random
+            pool = np.concatenate(out)
+            return pool[np.sort(rng.choice(len(pool), size=count, replace=False))]
         rate = max(len(keep) / batch, 1e-3)
         batch = int(min((count - have) / rate * 1.05 + 256, 20 * count + 1024))
     raise ValueError(f"too little surface within radius {radius} of the landmark centres")

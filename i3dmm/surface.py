@@ -72,7 +72,8 @@ def sample_on_faces(
 
     Returns:
         points (count, 3) float64, face ids (count,) int64, barycentric (count, 2) float64 in
-        open3d's ``(u, v)`` convention.
+        open3d's ``(u, v)`` convention. Points are grouped by face (in ``candidates`` order),
+        not shuffled.
     """
     vertices, faces = _check_mesh(vertices, faces)
     if not isinstance(count, int | np.integer) or count < 0:
@@ -84,9 +85,10 @@ def sample_on_faces(
     total = area.sum()
     if not total > 0:
         raise ValueError("faces to sample from have zero total area")
-    cdf = np.cumsum(area)
-    pick = np.searchsorted(cdf, rng.random(count) * total, side="right")
-    face_ids = ids[np.minimum(pick, len(ids) - 1)]
+    # Per-face counts ~ Multinomial(count, area share): the same law as ``count`` independent
+    # area-weighted picks, without a binary search per point. Ids come out sorted by face.
+    per_face = rng.multinomial(count, area / total)
+    face_ids = np.repeat(ids, per_face)
     # Uniform on a triangle: fold the unit square onto the lower triangle.
     uv = rng.random((count, 2))
     flip = uv.sum(axis=1) > 1.0

@@ -160,6 +160,7 @@ def _wrap(u: np.ndarray) -> np.ndarray:
 
 
 def _rot_xyz(angles_deg: np.ndarray) -> np.ndarray:
+    """Rotation Rz @ Ry @ Rx from angles (3,) in degrees about x, y and z."""
     ax, ay, az = np.radians(angles_deg)
     cx, sx, cy, sy, cz, sz = np.cos(ax), np.sin(ax), np.cos(ay), np.sin(ay), np.cos(az), np.sin(az)
     rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
@@ -185,13 +186,13 @@ def mean_subject() -> dict:
         "shoulder": 1.0,
         "face_len": 1.0,
         "nasion": 5.0,
-        "tip": 15.0,
+        "tip": 16.0,
         "nose_w": 1.0,
         "brow": 3.0,
         "socket": 5.5,
         "cheek": 4.0,
         "chin": 5.0,
-        "ear_out": 15.0,
+        "ear_out": 17.0,
         "hair_thick": 6.0,
         "long_thick": 11.0,
         "skin": [0.80, 0.62, 0.50],
@@ -243,13 +244,13 @@ def sample_subject(rng: np.random.Generator) -> dict:
         "shoulder": u(0.9, 1.1),
         "face_len": u(0.95, 1.05),
         "nasion": u(3.5, 6.5),
-        "tip": u(12.5, 17.5),
+        "tip": u(13.5, 18.5),
         "nose_w": u(0.85, 1.2),
         "brow": u(2.0, 4.0),
         "socket": u(4.5, 6.5),
         "cheek": u(2.5, 5.5),
         "chin": u(3.0, 7.0),
-        "ear_out": u(12.0, 18.0),
+        "ear_out": u(14.0, 20.0),
         "hair_thick": u(4.0, 8.0),
         "long_thick": u(9.0, 14.0),
         "skin": np.clip(skin, 0, 1).tolist(),
@@ -320,9 +321,17 @@ def _ring_eval(par: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 
 def base_surface(rings: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Catmull-Rom surface through the rings: (N,) u, (N,) v in [0, N_RINGS - 1] -> (N, 3)."""
+    """Catmull-Rom surface through the rings: (N,) u, (N,) v in [0, N_RINGS - 1] -> (N, 3).
+
+    ``v`` outside the range is clamped.
+    """
     u = np.asarray(u, dtype=np.float64)
-    v = np.clip(np.asarray(v, dtype=np.float64), 0.0, len(rings) - 1.0)
+    v = np.asarray(v, dtype=np.float64)
+    if u.ndim != 1 or u.shape != v.shape:
+        raise ValueError(f"u and v must be 1-D of equal length, got {u.shape} and {v.shape}")
+    if rings.ndim != 2 or rings.shape[1] != len(_RING_COLS) or len(rings) < 3:
+        raise ValueError(f"rings must be (K >= 3, {len(_RING_COLS)}), got {rings.shape}")
+    v = np.clip(v, 0.0, len(rings) - 1.0)
     k = np.minimum(np.floor(v).astype(np.int64), len(rings) - 2)
     t = (v - k)[:, None]
     p0 = _ring_points(rings, k - 1, u)
@@ -622,6 +631,9 @@ class ScanSpec:
     hairstyle: str
     split: str
     subject_params: dict
+    #: Mesh units ("mm" or "cm") and face landmark kind ("face_2d", "face_3d" or "detect").
+    units: str = "mm"
+    landmark_kind: str = "face_2d"
 
 
 def surface_points(
@@ -640,6 +652,10 @@ def surface_points(
     """
     if hairstyle not in HAIRSTYLES:
         raise ValueError(f"hairstyle must be one of {HAIRSTYLES}, got {hairstyle!r}")
+    if expression not in EXPRESSIONS:
+        raise ValueError(f"expression must be one of {EXPRESSIONS}, got {expression!r}")
+    if noise is not None and np.shape(noise) != np.shape(u):
+        raise ValueError(f"noise must have the shape of u {np.shape(u)}, got {np.shape(noise)}")
     rings = subject_rings(sp)
     B = base_surface(tpl.rings, u, v)
     X = base_surface(rings, u, v)
@@ -878,8 +894,12 @@ def _debris(
 # the dataset
 
 
-def dataset_specs(cfg: SynthConfig, rng_seed: int | None = None) -> list[ScanSpec]:
-    """The scans a config asks for, in sheet order (subjects' parameters drawn from the seed)."""
+def dataset_specs(cfg: SynthConfig) -> list[ScanSpec]:
+    """The scans a config asks for, in sheet order (subjects' parameters drawn from the seed).
+
+    Exactly round(fraction * scans) scans, picked at random, are in centimetres, have
+    ``face_3d``, or have neither face landmark (detect).
+    """
     specs = []
     n_tr, n_te = cfg.n_train_subjects, cfg.n_test_subjects
     for k in range(1, n_tr + n_te + 1):
@@ -909,7 +929,19 @@ def dataset_specs(cfg: SynthConfig, rng_seed: int | None = None) -> list[ScanSpe
                     subject_params=sp,
                 )
             )
-    return specs
+    rng = np.random.default_rng([cfg.seed, 2])
+    n = len(specs)
+    cm = set(rng.permutation(n)[: int(round(cfg.cm_fraction * n))].tolist())
+    order = rng.permutation(n)
+    n3 = int(round(cfg.face_3d_fraction * n))
+    nd = int(round(cfg.detect_fraction * n))
+    kind = {int(i): "face_3d" for i in order[:n3]} | {int(i): "detect" for i in order[n3 : n3 + nd]}
+    return [
+        dataclasses.replace(
+            sp, units="cm" if i in cm else "mm", landmark_kind=kind.get(i, "face_2d")
+        )
+        for i, sp in enumerate(specs)
+    ]
 
 
 def front_camera_canonical(rng: np.random.Generator, width: int, height: int) -> Camera:
@@ -963,9 +995,10 @@ def make_scan(cfg: SynthConfig, tpl: Template, spec: ScanSpec, index: int, texel
         lm[8:] = np.nan
 
     # pose and units
-    units = "cm" if rng.uniform() < cfg.cm_fraction else "mm"
+    units = spec.units
     scale = 1.0 / UNITS_TO_MM[units]
-    R = _rot_xyz(rng.uniform(-cfg.max_rotation_deg, cfg.max_rotation_deg, 3))
+    euler = rng.uniform(-cfg.max_rotation_deg, cfg.max_rotation_deg, 3)
+    R = _rot_xyz(euler)
     t = rng.uniform(-cfg.max_translation_mm, cfg.max_translation_mm, 3)
     pose = np.eye(4)
     pose[:3, :3] = scale * R
@@ -989,13 +1022,12 @@ def make_scan(cfg: SynthConfig, tpl: Template, spec: ScanSpec, index: int, texel
     ).image()
 
     doc: dict = {"units": units, "image": "front.png", "camera": cam.to_dict()}
-    kind = rng.uniform()
-    if kind < cfg.face_3d_fraction:
-        doc["face_3d"] = lm_raw[:8] + rng.normal(0, cfg.landmark_noise_mm * scale, (8, 3))
-    elif kind < cfg.face_3d_fraction + cfg.detect_fraction:
-        pass
-    else:
-        doc["face_2d"] = cam.project(lm_raw[:8]) + rng.normal(0, cfg.face_2d_noise_px, (8, 2))
+    noise_3d = rng.normal(0, cfg.landmark_noise_mm * scale, (8, 3))
+    noise_2d = rng.normal(0, cfg.face_2d_noise_px, (8, 2))
+    if spec.landmark_kind == "face_3d":
+        doc["face_3d"] = lm_raw[:8] + noise_3d
+    elif spec.landmark_kind == "face_2d":
+        doc["face_2d"] = cam.project(lm_raw[:8]) + noise_2d
     ears = {}
     for side, sl in (("left", slice(8, 12)), ("right", slice(12, 16))):
         if ears_visible:
@@ -1017,14 +1049,13 @@ def make_scan(cfg: SynthConfig, tpl: Template, spec: ScanSpec, index: int, texel
             "hairstyle": spec.hairstyle,
             "split": spec.split,
             "subject_params": sp,
-            "rotation_deg_matrix": R,
+            "rotation_euler_xyz_deg": euler,
+            "rotation": R,
             "translation_mm": t,
             "n_vertices": len(raw),
             "n_debris": n_debris,
             "n_debris_vertices": len(dv),
-            "landmark_kind": "face_3d"
-            if "face_3d" in doc
-            else ("face_2d" if "face_2d" in doc else "detect"),
+            "landmark_kind": spec.landmark_kind,
         },
     }
     return {

@@ -205,3 +205,30 @@ def comparison_image(meshes: list[tuple[str, object]], size: int = 256) -> np.nd
             img = render_mesh(mesh, cam, size, size).image()
             tiles.append(put_label(img, label) if eye is views[0] else img)
     return tile_images(tiles, cols=len(meshes))
+
+
+def table_figure(df: pd.DataFrame):
+    """The means table (Table 1 layout) drawn with matplotlib: a ``Figure`` for a PNG."""
+    from matplotlib.figure import Figure
+
+    table, _ = _grids(df)
+    cells = [[c.strip("*") for c in row] for row in table]
+    n_rows, n_cols = len(cells), len(cells[0])
+    fig = Figure(figsize=(1.6 + 1.45 * (n_cols - 1), 0.3 * (n_rows + 3)))
+    ax = fig.add_axes((0.0, 0.12, 1.0, 0.78))
+    ax.axis("off")
+    widths = [1.6 / (1.6 + 1.45 * (n_cols - 1))] + [1.45 / (1.6 + 1.45 * (n_cols - 1))] * (
+        n_cols - 1
+    )
+    t = ax.table(cellText=cells, loc="center", cellLoc="center", colWidths=widths)
+    t.auto_set_font_size(False)
+    t.set_fontsize(8)
+    t.scale(1.0, 1.3)
+    for (r, c), cell in t.get_celld().items():
+        if r < 2 or c == 0:
+            cell.set_facecolor("#e8e8e8")
+        if table[r][c].startswith("**"):
+            cell.get_text().set_fontweight("bold")
+    ax.set_title("Reconstruction of the test scans (means; best per region in bold)", fontsize=9)
+    fig.text(0.01, 0.01, _note(df), fontsize=7)
+    return fig

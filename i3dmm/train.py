@@ -532,10 +532,30 @@ def setup_distributed(device: torch.device | str | None = None) -> DistInfo:
     return DistInfo(dist.get_rank(), dist.get_world_size(), device)
 
 
-def _all_gather_autograd(t: torch.Tensor) -> torch.Tensor:
-    from torch.distributed.nn.functional import all_gather
+class _AllGather(torch.autograd.Function):
+    """Concatenate every process's (B, ...) tensor along dim 0; the backward sums the
+    gradients of all processes and returns this process's slice (works on gloo)."""
 
-    return torch.cat(all_gather(t.contiguous()), dim=0)
+    @staticmethod
+    def forward(ctx, t):
+        import torch.distributed as dist
+
+        parts = [torch.empty_like(t) for _ in range(dist.get_world_size())]
+        dist.all_gather(parts, t.contiguous())
+        ctx.rank, ctx.size = dist.get_rank(), t.shape[0]
+        return torch.cat(parts, dim=0)
+
+    @staticmethod
+    def backward(ctx, grad):
+        import torch.distributed as dist
+
+        grad = grad.contiguous().clone()
+        dist.all_reduce(grad)
+        return grad[ctx.rank * ctx.size : (ctx.rank + 1) * ctx.size]
+
+
+def _all_gather_autograd(t: torch.Tensor) -> torch.Tensor:
+    return _AllGather.apply(t)
 
 
 def _mean_over_ranks(t: torch.Tensor, dist_info: DistInfo) -> torch.Tensor:

@@ -466,3 +466,138 @@ def test_completion_keeps_the_chosen_hairstyle(checkpoint, tmp_path):
         from_mapping(AppsConfig, SMALL),
     )
     assert io.read_image(tmp_path / "f.png").shape[1] == 2 * 16 + 3 * 2
+
+
+def test_correspondence_and_annotation_steps_on_files(checkpoint, tmp_path):
+    from i3dmm import io
+    from i3dmm.apps import run_annotation, run_correspondence
+    from i3dmm.extract import ExtractConfig, extract_model_mesh
+    from i3dmm.train import load_checkpoint
+
+    ckpt = load_checkpoint(checkpoint)
+    zg, zc = ckpt.codes(["s0"])
+    fit, _ = extract_model_mesh(ckpt.model, zg[0], zc[0], ExtractConfig(32, 32))
+    io.write_mesh(tmp_path / "fit.ply", fit)
+    io.save_torch(tmp_path / "fit.pt", {"z_geo": zg[0], "z_col": zc[0]})
+    sphere = trimesh.creation.icosphere(4, 0.5)
+    # landmarks on the sphere: 8 face points around +z, both ears at +-x
+    face = np.array(
+        [
+            [-0.3, 0.15],
+            [-0.1, 0.15],
+            [0.1, 0.15],
+            [0.3, 0.15],
+            [0, 0],
+            [-0.15, -0.2],
+            [0.15, -0.2],
+            [0, -0.35],
+        ]
+    )
+    lm = np.concatenate([face, np.sqrt(0.25 - (face**2).sum(1, keepdims=True))], axis=1)
+    ears = np.array([[0.5, 0.0, 0.0]] * 4 + [[-0.5, 0.0, 0.0]] * 4)
+    lm = np.vstack([lm, ears])
+    scans, truths, outs = {}, {}, {}
+    for k, name in enumerate(["t0", "t1"]):
+        pose = trimesh.transformations.rotation_matrix(0.4 * k + 0.1, [0, 1, 0])
+        pose[:3, :3] *= 50.0 + 10 * k  # model -> raw (raw units)
+        pose[:3, 3] = [10.0, -5.0, 3.0 * k]
+        raw = sphere.copy()
+        raw.apply_transform(pose)
+        io.write_mesh(tmp_path / f"{name}_raw.ply", raw)
+        matrix = np.linalg.inv(pose)
+        io.write_json(tmp_path / f"{name}_tf.json", {"matrix": matrix, "mm_per_unit": 100.0})
+        io.write_json(tmp_path / f"{name}_lm.json", {"landmarks": lm})
+        io.write_npz(tmp_path / f"{name}.npz", template_points=sphere.vertices * 100.0)
+        true_raw = lm @ pose[:3, :3].T + pose[:3, 3]
+        io.write_json(tmp_path / f"{name}_truth.json", {"landmarks_3d": true_raw})
+        scans[name] = {
+            "latents": tmp_path / "fit.pt",
+            "mesh": tmp_path / "fit.ply",
+            "transform": tmp_path / f"{name}_tf.json",
+            "landmarks": tmp_path / f"{name}_lm.json",
+            "raw": tmp_path / f"{name}_raw.ply",
+            "truth": tmp_path / f"{name}.npz",
+        }
+        truths[name] = tmp_path / f"{name}_truth.json"
+        outs[name] = tmp_path / f"{name}_labels.ply"
+    cfg = from_mapping(AppsConfig, dict(SMALL, region="head", max_points=500))
+    summary = run_correspondence(
+        checkpoint, scans, tmp_path / "c.csv", tmp_path / "c.png", tmp_path / "c.json", cfg
+    )
+    assert summary["identity_mean_mm"] < 1e-6
+    assert summary["cross"]["n"] == 1000 and summary["cross"]["median"] < 1e-6
+    table = run_annotation(
+        checkpoint, "t0", scans, truths, outs, tmp_path / "a.png", tmp_path / "a.csv", cfg
+    )
+    # the fit is a sphere of radius ~0.5: snapping to the raw scan costs < ~ a vertex spacing
+    assert len(table) == 32 and table.error_mm.max() < 5.0
+    labelled = io.load_mesh(outs["t1"])
+    assert len(labelled.vertices) == len(sphere.vertices)
+    assert io.read_image(tmp_path / "a.png").shape[1] == 3 * 32 + 4 * 2
+
+
+def test_cli_sample_and_edit(checkpoint, tmp_path):
+    import yaml
+
+    from i3dmm import io
+    from i3dmm.cli import main
+
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(
+        yaml.safe_dump({"apps": SMALL, "extract": {"resolution": 16, "coarse_resolution": 16}})
+    )
+    main(
+        [
+            "sample",
+            "--model",
+            str(checkpoint),
+            "-n",
+            "2",
+            "--seed",
+            "1",
+            "--out",
+            str(tmp_path / "a"),
+            "--config",
+            str(cfg),
+            "--device",
+            "cpu",
+        ]
+    )
+    main(
+        [
+            "sample",
+            "--model",
+            str(checkpoint),
+            "-n",
+            "2",
+            "--seed",
+            "1",
+            "--out",
+            str(tmp_path / "b"),
+            "--config",
+            str(cfg),
+            "--no-meshes",
+        ]
+    )
+    a, b = io.read_npz(tmp_path / "a" / "codes.npz"), io.read_npz(tmp_path / "b" / "codes.npz")
+    assert np.array_equal(a["z_col"], b["z_col"]) and (tmp_path / "a" / "sample_1.ply").exists()
+    io.save_torch(tmp_path / "fit.pt", {"z_geo": a["z_geo"][0], "z_col": a["z_col"][0]})
+    out = tmp_path / "edited.ply"
+    main(
+        [
+            "edit",
+            "--model",
+            str(checkpoint),
+            "--latents",
+            str(tmp_path / "fit.pt"),
+            "--edit",
+            "hairstyle:long",
+            "--edit",
+            "geo_id:0:-1",
+            "--out",
+            str(out),
+            "--config",
+            str(cfg),
+        ]
+    )
+    assert len(io.load_mesh(out).vertices) > 0

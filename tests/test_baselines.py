@@ -108,3 +108,24 @@ def test_nearest_training_scan_picks_the_same_shape_under_a_similarity():
     best, T, chamfers = nearest_training_scan(pts, test[LM], train, 5000, 0)
     assert best == 1 and chamfers[1] < 0.05 * min(chamfers[0], chamfers[2])
     np.testing.assert_allclose(T[:3, :3], s * R, atol=0.01)
+
+
+def test_pca_from_correspondences_keeps_only_the_head_region():
+    from i3dmm.baselines import pca_from_correspondences
+
+    rng = np.random.default_rng(3)
+    scans, heads = [], []
+    for k in range(4):
+        shape = ellipsoid(1.0 + 0.1 * rng.normal(size=3))
+        perm = rng.permutation(len(V))
+        cols = np.full((len(V), 3), 100 + 10 * k, np.uint8)
+        matrix = np.diag([0.5, 0.5, 0.5, 1.0])  # raw -> model frame: halve
+        scans.append((shape[perm] * 2.0, cols, V[perm], matrix))
+        pts, _ = sample_surface(shape, F, 20000, k)
+        heads.append(pts[pts[:, 1] > -0.3])  # the "head": what preprocessing kept
+    model = pca_from_correspondences(SPHERE, V[LM], scans, 3, heads, keep_tol=0.05)
+    others = np.setdiff1d(np.arange(len(model.mean)), model.landmark_vertices)
+    assert len(model.mean) < len(V) and model.mean[others, 1].min() > -0.45  # landmarks stay
+    assert np.allclose(np.linalg.norm(model.mean, axis=1), 1.0, atol=0.2)
+    assert model.faces.max() < len(model.mean) and len(model.landmark_vertices) == 8
+    np.testing.assert_allclose(model.color_mean, (100 + 15) / 255.0, atol=1e-9)

@@ -52,7 +52,7 @@ def test_dense_sphere_is_outward_and_right_size():
 
 @pytest.mark.parametrize("sdf", [sphere(), box()], ids=["sphere", "box"])
 def test_sparse_grid_gives_the_dense_mesh_with_fewer_evaluations(sdf):
-    cfg = ExtractConfig(resolution=96, coarse_resolution=12)
+    cfg = ExtractConfig(resolution=96, coarse_resolution=12, sdf_clamp=0.0)  # exact SDFs
     vd, fd, sd = extract_mesh(sdf, cfg, dense=True)
     vs, fs, ss = extract_mesh(sdf, cfg)
     voxel = 2.0 / 96
@@ -64,12 +64,27 @@ def test_sparse_grid_gives_the_dense_mesh_with_fewer_evaluations(sdf):
 
 
 def test_sparse_grid_matches_dense_values_near_the_surface():
-    cfg = ExtractConfig(resolution=32, coarse_resolution=8)
+    cfg = ExtractConfig(resolution=32, coarse_resolution=8, sdf_clamp=0.0)
     dense, _ = dense_grid(sphere(), cfg)
     sparse, _ = sparse_grid(sphere(), cfg)
     near = np.abs(dense) < 2.0 / 32
     np.testing.assert_allclose(sparse[near], dense[near], atol=1e-6)
     assert np.all(np.sign(sparse) == np.sign(dense))
+
+
+def test_clamped_sdf_like_a_trained_network_still_gives_the_dense_mesh():
+    exact = sphere(radius=0.6)
+
+    def clamped(p):  # what a network trained with clamp t = 0.1 knows
+        return np.clip(exact(p), -0.1, 0.1)
+
+    cfg = ExtractConfig(resolution=128, coarse_resolution=16, sdf_clamp=0.1)
+    vd, fd, sd = extract_mesh(clamped, cfg, dense=True)
+    vs, fs, ss = extract_mesh(clamped, cfg)
+    np.testing.assert_array_equal(np.sort(vd, axis=0), np.sort(vs, axis=0))
+    assert len(fs) == len(fd) and ss.evaluations * 4 < sd.evaluations
+    # levels whose threshold (band x cell diagonal) exceeds the clamp were refined everywhere
+    assert ss.evaluations > 65**3
 
 
 def test_marching_cubes_rejects_grid_without_surface():
@@ -82,6 +97,8 @@ def test_marching_cubes_rejects_grid_without_surface():
 def test_config_checks():
     with pytest.raises(ValueError, match="coarse_resolution"):
         from_mapping(ExtractConfig, {"resolution": 96, "coarse_resolution": 40})
+    with pytest.raises(ValueError, match="sdf_clamp"):
+        from_mapping(ExtractConfig, {"sdf_clamp": -1.0})
     with pytest.raises(ValueError, match="band"):
         from_mapping(ExtractConfig, {"band": 0.5})
     with pytest.raises(ValueError, match="unknown"):
@@ -128,6 +145,19 @@ def test_model_fns_compose_deform_reference_and_color():
     np.testing.assert_allclose(sdf_fn(p), [0.0, -0.4 + 0.0], atol=1e-6)
     np.testing.assert_allclose(sdf_fn(p)[1], np.linalg.norm([0.1, 0, 0]) - 0.5, atol=1e-6)
     np.testing.assert_allclose(color_fn(p), 1 / (1 + np.exp(-(p + [0.1, 0, 0]))), atol=1e-6)
-    cfg = ExtractConfig(resolution=32, coarse_resolution=8)
+    cfg = ExtractConfig(resolution=32, coarse_resolution=8, sdf_clamp=0.0)
     verts, _, _ = extract_mesh(sdf_fn, cfg)
     np.testing.assert_allclose(verts.mean(axis=0), [-0.1, 0, 0], atol=0.01)
+
+
+def test_to_scan_frame_keeps_colours_and_maps_to_mm():
+    from i3dmm.extract import colored_mesh, to_scan_frame
+
+    verts = np.array([[0.0, 0, 0], [0.5, 0, 0], [0, 0.5, 0]])
+    mesh = colored_mesh(verts, np.array([[0, 1, 2]]), np.full((3, 3), 200, np.uint8))
+    matrix = np.diag([0.01, 0.01, 0.01, 1.0])  # raw mm -> model units
+    out = to_scan_frame(mesh, {"matrix": matrix.tolist(), "mm_per_unit": 100.0})
+    np.testing.assert_allclose(out.vertices, verts * 100.0)
+    np.testing.assert_array_equal(np.asarray(out.visual.vertex_colors)[:, :3], 200)
+    with pytest.raises(ValueError, match="mm_per_unit"):
+        to_scan_frame(mesh, {"matrix": matrix.tolist()})

@@ -71,3 +71,27 @@ def test_fit_checks_inputs():
         fit_latents(model, x, s[:5], c, torch.zeros(6), torch.zeros(4), cfg, LossWeights())
     with pytest.raises(ValueError, match="fit.restarts"):
         from_mapping(FitConfig, {"restarts": 0})
+
+
+def test_fit_checkpoint_starts_at_the_mean_codes_with_the_trained_weights():
+    from types import SimpleNamespace
+
+    from i3dmm.fit import fit_checkpoint, latents_record
+
+    model = I3DMM(TINY, seed=0)
+    x, s, c = samples_of(model, torch.full((6,), 0.2), torch.full((4,), 0.1), n=500)
+    ckpt = SimpleNamespace(
+        model=model,
+        config={"train": {"loss": {"color": 0.5}}},
+        mean_codes=lambda: (torch.zeros(6), torch.zeros(4)),
+    )
+    cfg = FitConfig(iterations=3, samples_per_step=100, autocast=False)
+    res = fit_checkpoint(ckpt, {"points": x, "sdf": s, "rgb": c}, cfg)
+    assert len(res.history) == 3
+    # the colour weight of the checkpoint is used: total = sdf + 0.5 colour + small terms
+    h = res.history[0]
+    assert h["total"] == pytest.approx(h["sdf"] + 0.5 * h["color"], rel=1e-2)
+    rec = latents_record("s1", res, cfg)
+    assert rec["scan"] == "s1" and rec["z_geo"].shape == (6,) and rec["config"]["iterations"] == 3
+    with pytest.raises(ValueError, match="rgb"):
+        fit_checkpoint(ckpt, {"points": x, "sdf": s}, cfg)

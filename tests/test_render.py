@@ -115,3 +115,45 @@ def test_draw_points_and_tiles():
     grid = tile_images([out, img, img], cols=2, pad=1)
     assert grid.shape == (2 * 21 + 1, 2 * 31 + 1, 3)
     assert tuple(grid[6, 11]) == (255, 0, 0)
+
+
+def test_pixel_rays_match_camera_rays():
+    from i3dmm.render import pixel_rays
+
+    cam = look_at_camera([1.0, 2.0, 5.0], [0, 0.5, 0], [0, 1, 0], 50.0, 7, 5)
+    jj, ii = np.meshgrid(np.arange(7), np.arange(5))
+    _, d = cam.rays(np.stack([jj.ravel(), ii.ravel()], axis=1).astype(float))
+    assert np.allclose(pixel_rays(cam, 7, 5), d)
+
+
+def test_front_camera_faces_the_face_3d_landmarks():
+    from i3dmm.contract import RawLandmarks
+    from i3dmm.render import front_camera
+
+    head = trimesh.creation.icosphere(subdivisions=3, radius=100.0)
+    # a face on the sphere's +x side: eyes above the mouth, the subject's right at -z... in
+    # any case the camera must sit on the +x side, looking at the face, up = +y
+    face = np.array(
+        [
+            [90, 20, 40],
+            [95, 20, 15],
+            [95, 20, -15],
+            [90, 20, 40 - 80],
+            [100, -10, 0],
+            [92, -40, 20],
+            [92, -40, -20],
+            [85, -70, 0],
+        ],
+        dtype=float,
+    )
+    lm = RawLandmarks("mm", face, None, None, None, np.full((8, 3), np.nan))
+    cam = front_camera(head, lm, 64, 80)
+    assert cam.center()[0] > 200 and abs(cam.center()[1]) < 80
+    px = cam.project(face)
+    assert (px[:4, 1] < px[5:7, 1].min()).all()  # eyes above the mouth in the image
+    assert ((px >= 0) & (px < [64, 80])).all()
+    # with a camera in the landmarks, it is used (rescaled to the requested size)
+    cam0 = look_at_camera([0, 0, 500], [0, 0, 0], [0, 1, 0], 40.0, 128, 160)
+    lm2 = RawLandmarks("mm", None, np.zeros((8, 2)), "x.png", cam0, np.full((8, 3), np.nan))
+    cam2 = front_camera(head, lm2, 64, 80)
+    assert np.allclose(cam2.project(face), (cam0.project(face) - [63.5, 79.5]) / 2 + [31.5, 39.5])

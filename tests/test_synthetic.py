@@ -83,7 +83,7 @@ def test_meshes_load_open_textured_and_sized(tiny):
         can = (mesh.vertices - pose[:3, 3]) @ np.linalg.inv(pose[:3, :3]).T
         lm = np.array(truth["landmarks_canonical"], dtype=float)
         top = can[:n_main, 1].max()
-        assert 180.0 <= top - lm[7, 1] <= 250.0, scan
+        assert 180.0 <= top - lm[7, 1] <= 240.0, scan
         # shoulders: much wider than the head
         assert np.ptp(can[:n_main, 0]) > 330.0
 
@@ -306,6 +306,16 @@ def test_same_seed_identical_files_different_seed_different(tmp_path):
     assert a["scans/s01_smile_short/front.png"] != c["scans/s01_smile_short/front.png"]
 
 
+def test_argument_validation(template):
+    u = np.zeros(3)
+    with pytest.raises(ValueError, match="hairstyle"):
+        S.surface_points(template, S.mean_subject(), "neutral", "bald", u, u)
+    with pytest.raises(ValueError, match="expression"):
+        S.surface_points(template, S.mean_subject(), "yawn", "short", u, u)
+    with pytest.raises(ValueError, match="u and v"):
+        S.base_surface(template.rings, u, np.zeros(2))
+
+
 def test_config_validation():
     with pytest.raises(ValueError, match="unseen"):
         S.SynthConfig(train_expressions=("neutral", "smile"), test_expressions=("smile",)).check()
@@ -330,3 +340,13 @@ def test_contact_sheet_of_generated_scans(tiny):
         for c in range(2):
             tile = img[2 + r * 102 : 2 + r * 102 + 100, 2 + c * 82 : 2 + c * 82 + 80]
             assert (tile.astype(int).sum(2) < 600).mean() > 0.1
+
+
+def test_unit_and_landmark_kind_fractions_are_exact():
+    cfg = S.SynthConfig(cm_fraction=0.25, face_3d_fraction=0.1, detect_fraction=0.2)
+    specs = S.dataset_specs(cfg)
+    n = len(specs)
+    assert sum(s.units == "cm" for s in specs) == round(0.25 * n)
+    assert sum(s.landmark_kind == "face_3d" for s in specs) == round(0.1 * n)
+    assert sum(s.landmark_kind == "detect" for s in specs) == round(0.2 * n)
+    assert specs == S.dataset_specs(cfg)  # deterministic

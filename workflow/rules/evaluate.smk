@@ -41,6 +41,7 @@ rule pca_model:
         raw=[SHEET.loc[s, "mesh"] for s in TRAIN_SCANS],
         truth=[pca_truth(f"{s}.npz") for s in TRAIN_SCANS],
         transforms=expand("results/preprocessed/{s}/transform.json", s=TRAIN_SCANS),
+        heads=expand("results/preprocessed/{s}/head.ply", s=TRAIN_SCANS),
         template=pca_truth("template.ply"),
         template_json=pca_truth("template.json"),
         code=lib("baselines", "metrics", "io"),
@@ -129,6 +130,12 @@ rule tables:
             caption="../report/reconstruction.rst",
             category="Reconstruction",
             labels={"table": "means (Table 1 layout)"},
+        ),
+        png=report(
+            "results/tables/reconstruction.png",
+            caption="../report/reconstruction.rst",
+            category="Reconstruction",
+            labels={"table": "means (image)"},
         ),
     log:
         "logs/tables/reconstruction.log",

@@ -176,7 +176,7 @@ properties:
     default: {}
     description: Test-scan fitting settings (i3dmm.fit.FitConfig; checked in depth there).
     properties:
-      iterations: {type: integer, minimum: 1, default: 120, description: Adam iterations per restart.}
+      iterations: {type: integer, minimum: 1, default: 100, description: Adam iterations per restart.}
       samples_per_step: {type: integer, minimum: 1, default: 2048, description: Samples per iteration.}
       lr: {type: number, exclusiveMinimum: 0, default: 0.005, description: Initial learning rate.}
       lr_decay: {type: number, default: 0.1, description: Factor applied once at lr_decay_at.}
@@ -192,9 +192,10 @@ properties:
     description: Mesh extraction settings (i3dmm.extract.ExtractConfig).
     properties:
       resolution: {type: integer, minimum: 2, default: 128, description: Grid cells per axis (paper 256).}
-      coarse_resolution: {type: integer, minimum: 1, default: 16, description: Cells per axis of the first level.}
+      coarse_resolution: {type: integer, minimum: 1, default: 32, description: Cells per axis of the first level.}
       bound: {type: number, exclusiveMinimum: 0, default: 1.0, description: Half side of the cube.}
       band: {type: number, minimum: 1, default: 1.5, description: Refinement band in cell diagonals.}
+      sdf_clamp: {type: number, minimum: 0, default: 0.1, description: Distance beyond which the SDF is not metric (0 = exact).}
       batch_points: {type: integer, minimum: 1, default: 65536, description: Points per network call.}
       autocast: {type: boolean, default: true, description: bf16 autocast of the network passes.}
   evaluate:
@@ -219,5 +220,26 @@ properties:
   apps:
     type: object
     default: {}
-    description: Application settings.
+    description: Application settings (issue 7; i3dmm.apps.AppsConfig documents every key).
+    properties:
+      texture_pairs:
+        type: array
+        items: {type: array, items: {type: string}, minItems: 2, maxItems: 2}
+        description: "[A, B] pairs: B's geometry with A's colours; empty = first two test scans."
+      annotation_source: {type: string, description: Fit carrying the one-shot annotation.}
+      edit_scan: {type: string, description: Fit edited for the figures ("" = first test scan).}
+      edits:
+        type: array
+        items: {type: string}
+        description: "Edits: geo_id:K:S, col_id:K:S, expression:E, hairstyle:H, cap:C."
+      n_samples: {type: integer, minimum: 0, description: Random heads.}
+      seed: {type: integer, description: Seed of the random heads and point subsets.}
+      completion_radius:
+        type: number
+        exclusiveMinimum: 0
+        description: Face-only scan = samples within this radius of the nose tip (model units).
+      truth: {type: string, description: Generator truth folder ("" = no evaluation).}
+      region: {enum: [face, head], description: Correspondence evaluation region.}
+      image_size: {type: integer, minimum: 8, description: Figure tile size (pixels).}
+      trace: {type: object, description: Sphere tracing and shading (i3dmm.spheretrace.TraceConfig).}
 required: [scans]

@@ -2,11 +2,12 @@
 
 from i3dmm import io
 from i3dmm.log import setup_logging
-from i3dmm.tables import collect, html, markdown
+from i3dmm.tables import collect, html, markdown, table_figure
 
 log = setup_logging(snakemake.log[0], "tables")
 table = collect(io.read_table(p) for p in snakemake.input.metrics)
 io.write_table(snakemake.output.csv, table)
 io.write_text(snakemake.output.md, markdown(table))
 io.write_text(snakemake.output.html, html(table))
+io.save_figure(snakemake.output.png, table_figure(table))
 log.info("\n%s", markdown(table))
