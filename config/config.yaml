@@ -76,9 +76,10 @@ preprocess:
     cube_margin: 0.05
     scale_step_mm: 10.0
     # A scan keeps its previous transform (and close does not re-run) unless its landmarks
-    # moved more than tol_mm or its rotation more than tol_deg.
-    tol_mm: 0.05
-    tol_deg: 0.01
+    # moved more than tol_mm or its rotation more than tol_deg. Adding one training scan to the
+    # demo set moves the others by <= 0.1 mm / 0.05 deg (through the mean face).
+    tol_mm: 0.2
+    tol_deg: 0.1
   close:
     # The flat neck patch lies this far (mm) below the lowest vertex.
     patch_drop_mm: 0.5
@@ -107,7 +108,8 @@ sampling:
   # Share of samples uniform in the cube [-cube_half_size, cube_half_size]^3 (official: 0.06).
   cube_fraction: 0.06
   cube_half_size: 1.0
-  # Rays per point for the inside/outside vote (odd).
+  # Inside/outside: one ray per point; this many (odd) vote where it disagrees with the closest
+  # face's side (1 = one ray only).
   sign_rays: 3
   # Refuse heads that are not watertight (the sign is undefined there).
   require_watertight: true
@@ -159,7 +161,7 @@ train:
 # Fitting test scans (issue 6): Adam on z_geo, z_col with the network frozen (i3dmm.fit).
 fit:
   # Iterations per restart and samples drawn per iteration (official code: 800 x 16384).
-  iterations: 100
+  iterations: 80
   samples_per_step: 2048
   # Learning rate, multiplied once by lr_decay at lr_decay_at of the iterations (official:
   # 5e-3, x0.1 at one half).

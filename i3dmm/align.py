@@ -49,10 +49,11 @@ class AlignConfig:
     #: rarely changes it.
     scale_step_mm: float = 10.0
     #: A scan keeps its previous transform unless a point of its face moved by more than
-    #: this (mm) ...
-    tol_mm: float = 0.05
+    #: this (mm) ... (adding one training subject to the 38-scan demo set moves the others by
+    #: up to 0.1 mm / 0.05 deg through the mean face; 1 model unit is ~200 mm)
+    tol_mm: float = 0.2
     #: ... or its rotation changed by more than this (degrees).
-    tol_deg: float = 0.01
+    tol_deg: float = 0.1
 
     def check(self) -> None:
         if self.mm_per_unit is not None and self.mm_per_unit <= 0:

@@ -28,7 +28,7 @@ class FitConfig:
     """Latent fitting settings (section ``fit`` of the config)."""
 
     #: Adam iterations per restart (official code: 800).
-    iterations: int = 100
+    iterations: int = 80
     #: Samples drawn per iteration (official code: 16384).
     samples_per_step: int = 2048
     #: Initial learning rate (official code: 5e-3) ...

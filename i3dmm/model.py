@@ -183,6 +183,9 @@ class LatentMLP(nn.Module):
     (N, B), so each layer stays one fused matmul + bias + ReLU over all B x N points.
     """
 
+    #: Above this many scans per call the per-scan part is broadcast-added (no one-hot columns).
+    max_onehot_scans = 32
+
     def __init__(
         self,
         enc_dim: int,
@@ -212,10 +215,10 @@ class LatentMLP(nn.Module):
         dt = compute_dtype(enc)
         b, n = enc.shape[:2]
         enc = enc.to(dt)
-        if self.latent_dim:
-            onehot = torch.eye(b, dtype=dt, device=enc.device)[:, None, :].expand(b, n, b)
-            enc = torch.cat([enc, onehot], dim=-1)  # (B, N, P + B)
-            z = z.to(dt)
+        onehot = 0 < self.latent_dim and b <= self.max_onehot_scans
+        if onehot:
+            eye = torch.eye(b, dtype=dt, device=enc.device)[:, None, :].expand(b, n, b)
+            enc = torch.cat([enc, eye], dim=-1)  # (B, N, P + B)
         h = None
         for i, layer in enumerate(self.hidden):
             w = layer.weight().to(dt)
@@ -223,11 +226,16 @@ class LatentMLP(nn.Module):
             if i == 0 or i in self.latent_in:
                 n_h = 0 if h is None else h.shape[-1]
                 x_in = enc if h is None else torch.cat([h, enc], dim=-1)
-                if self.latent_dim:
-                    w_z = w[:, n_h : n_h + self.latent_dim]
-                    per_scan = (z @ w_z.t()).t()  # (width, B): the code's part, per scan
-                    w = torch.cat([w[:, :n_h], w[:, n_h + self.latent_dim :], per_scan], dim=1)
-                h = linear_relu(x_in, w, bias)
+                if not self.latent_dim:
+                    h = linear_relu(x_in, w, bias)
+                    continue
+                w_z = w[:, n_h : n_h + self.latent_dim]
+                w_pts = torch.cat([w[:, :n_h], w[:, n_h + self.latent_dim :]], dim=1)
+                per_scan = z.to(dt) @ w_z.t()  # (B, width): the code's part, once per scan
+                if onehot:
+                    h = linear_relu(x_in, torch.cat([w_pts, per_scan.t()], dim=1), bias)
+                else:  # many scans: broadcast the per-scan part instead
+                    h = F.relu(F.linear(x_in, w_pts, bias) + per_scan[:, None, :])
             else:
                 h = linear_relu(h, w, bias)
         return F.linear(h, self.out.weight().to(dt), self.out.bias.to(dt))

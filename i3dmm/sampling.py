@@ -79,7 +79,8 @@ class SamplingConfig:
     cube_fraction: float = 0.06
     #: Half edge of the cube of uniform samples, model units (the model frame's unit cube).
     cube_half_size: float = 1.0
-    #: Rays per point for the inside/outside vote (odd; more rays guard against edge hits).
+    #: Rays of the inside/outside vote (odd) for points whose first ray disagrees with the side
+    #: of their closest face (1 = one ray for every point; see i3dmm.surface.query_surface).
     sign_rays: int = 3
     #: Check that the head is watertight first (the sign is only defined for a closed mesh).
     require_watertight: bool = True
@@ -321,6 +322,8 @@ def run_sample(scan: str, head_path, landmarks_path, cfg: SamplingConfig, out, n
         landmarks = read_model_landmarks(io.read_json(landmarks_path))
     except (ValueError, TypeError) as exc:
         raise ScanError(scan, f"landmarks file {str(landmarks_path)!r}: {exc}") from exc
+    import open3d  # noqa: F401  (imported here so that the logged rate excludes it)
+
     t0 = time.perf_counter()
     samples = sample_scan(mesh, landmarks, cfg, scan, nthreads=nthreads)
     seconds = time.perf_counter() - t0

@@ -669,9 +669,15 @@ def surface_points(
         rho = np.hypot(X[:, 0], X[:, 2] + 6.0)
         env = _hair_envelope(rings, sp, u)
         fall = _ss(5, -25, B[:, 1])
-        d_hair = sp["long_thick"] + fall * np.maximum(0.0, env - rho - sp["long_thick"])
-        d_hair += relief + 1.0 * np.sin(70 * u + 0.05 * B[:, 1])
-        d = d_face + m * np.maximum(d_hair, d_ear + 4.0) + (1 - m) * d_ear
+        # below the widest part the hair falls straight: a horizontal push out to the envelope
+        # (along the normal it would fold over in the concave nape)
+        radial = np.stack([X[:, 0], np.zeros(len(u)), X[:, 2] + 6.0], axis=1)
+        radial /= np.maximum(rho, 1e-9)[:, None]
+        d_hair = sp["long_thick"] + relief + 1.0 * np.sin(70 * u + 0.05 * B[:, 1])
+        cover = np.maximum(d_hair, d_ear + 4.0)
+        out = np.maximum(cover, d_hair + env - rho - sp["long_thick"])
+        push = m * fall * out
+        d = d_face + m * (1 - fall) * cover + (1 - m) * d_ear
     else:
         thick = sp["hair_thick"] if hairstyle == "short" else 3.0
         d_hair = masks["short"] * (thick + relief)
@@ -689,6 +695,8 @@ def surface_points(
     d = d + dn
     if noise is not None:
         d = d + noise
+    if hairstyle == "long":
+        off = off + push[:, None] * radial
     return X + off + d[:, None] * N
 
 
@@ -880,8 +888,9 @@ def _debris(
     for i in range(n):
         a = int(rng.integers(len(X)))
         centre = X[a] + N[a] * rng.uniform(12.0, 45.0)
-        p = blob.vertices * rng.uniform(1.5, 4.5) * rng.uniform(0.6, 1.4, (1, 3))
-        p = p + rng.normal(0, 0.4, p.shape) + centre
+        size = rng.uniform(1.5, 4.5)
+        p = blob.vertices * size * rng.uniform(0.7, 1.3, (1, 3))
+        p = p * (1 + rng.normal(0, 0.05, (len(p), 1))) + centre
         verts.append(p)
         faces.append(blob.faces + i * len(blob.vertices))
         anchors.append(np.full(len(p), a))

@@ -131,7 +131,7 @@ def test_sync_beats_chaining_with_noisy_pairwise_estimates():
 
 
 def test_keep_previous_within_tolerance():
-    cfg = AlignConfig(tol_mm=0.05, tol_deg=0.01)
+    cfg = AlignConfig(tol_mm=0.05, tol_deg=0.01)  # the tolerances named in issue 3
     T = random_poses(1, 6)[0]
     old = {"scan": "a", "matrix": T.tolist(), "mm_per_unit": 150.0}
     tiny = rigid(Rotation.from_euler("x", 0.001, degrees=True).as_matrix(), [0.01, 0, 0]) @ T
@@ -157,3 +157,27 @@ def test_dataset_scale_rounds_up_to_step_and_honours_fixed_value():
     assert dataset_scale(300.0, AlignConfig(mm_per_unit=123.0)) == 123.0
     with pytest.raises(ValueError, match="max_abs_mm"):
         dataset_scale(0.0, cfg)
+
+
+def test_sync_beats_chaining_on_noisy_landmarks_with_hidden_ears():
+    # Per-scan landmark noise (1 mm) and ears hidden in ~30% of the scans (long hair): each
+    # pair shares a different landmark set. Chaining depends on which scan is the reference;
+    # synchronisation is better than chaining through the average (and the worst) reference.
+    ears = np.array([[80, 10, -80], [80, -40, -80], [85, -15, -70], [85, -15, -95]], float)
+    shape = np.concatenate([FACE, ears, ears * [-1, 1, 1]])
+    n = 16
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        poses = random_poses(n, seed)
+        X = np.stack([apply(P, shape + rng.normal(0, 1.0, shape.shape)) for P in poses])
+        X[rng.random(n) < 0.3, 8:] = np.nan
+        truth = [np.linalg.inv(P) for P in poses]
+
+        def mean_deg(A, truth=truth):
+            pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+            return np.mean([relative_error(A[i], A[j], truth[i], truth[j])[0] for i, j in pairs])
+
+        cfg = AlignConfig(use_ears=True)
+        sync = mean_deg(align_faces(X, cfg).transforms)
+        chain = [mean_deg(align_faces(X, cfg, "chain", ref).transforms) for ref in range(n)]
+        assert sync < np.mean(chain) and sync < 0.8 * max(chain), (seed, sync, chain)

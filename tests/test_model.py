@@ -181,3 +181,11 @@ def test_fused_linear_relu_matches_autograd_reference():
     assert torch.allclose(y, y2, atol=1e-5)
     for a, r in zip(grads, grads2, strict=True):
         assert torch.allclose(a, r, atol=1e-4)
+
+
+def test_many_scans_path_equals_one_hot_path():
+    m = I3DMM(SMALL, seed=2)
+    x, z = torch.rand(4, 9, 3), torch.randn(4, 9)
+    onehot = m.deform(x, z)
+    m.deform_net.max_onehot_scans = 2  # 4 scans > 2: broadcast path
+    assert torch.allclose(m.deform(x, z), onehot, atol=1e-5)

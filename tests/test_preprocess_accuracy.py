@@ -98,7 +98,8 @@ def test_preprocessed_heads_are_watertight_in_the_cube_without_shoulders():
         assert np.all((crop.vertices - point) @ normal < 0)
         v = np.load(src / f"truth/{scan}.npz")["param_uv"][:, 1]
         neck = io.read_json(src / "truth/template.json")["neck_v"]
-        assert np.nanmax(v[idx]) < neck[1]
+        assert not np.isnan(v[idx]).any()  # no debris (the generator gives it no (u, v))
+        assert v[idx].max() < neck[1]
         head_vertices = np.flatnonzero(v <= neck[0])
         assert np.isin(head_vertices, idx).mean() > 0.999
         # the transform maps the model-frame landmarks back to the lifted ones

@@ -380,3 +380,16 @@ def test_run_sample_writes_the_contract_npz(tmp_path, sphere):
     again = io.read_npz(tmp_path / "again.npz")
     for k in data:
         np.testing.assert_array_equal(data[k], again[k])
+
+
+def test_sign_independent_of_winding_and_ray_count(sphere):
+    # ray parity does not depend on the orientation; the side test must not break that
+    rng = np.random.default_rng(8)
+    pts = rng.uniform(-1.3, 1.3, (20000, 3))
+    true = np.linalg.norm(pts, axis=1) - 1.0
+    clear = np.abs(true) > 1e-3
+    flipped = sphere.faces[:, ::-1]
+    for faces in (sphere.faces, flipped):
+        for rays in (1, 3, 5):
+            sdf = surface.query_surface(sphere.vertices, faces, pts, sign_rays=rays).sdf
+            assert np.all(np.sign(sdf[clear]) == np.sign(true[clear]))

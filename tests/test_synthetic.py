@@ -239,6 +239,23 @@ def test_template_mesh_is_an_oriented_open_disc(template):
     assert isinstance(mesh.visual, trimesh.visual.ColorVisuals)
 
 
+@pytest.mark.parametrize(
+    "expr,hair", [("neutral", "long"), ("mouth_open", "long"), ("puff", "cap2")]
+)
+def test_surfaces_do_not_self_intersect(template, expr, hair):
+    import pymeshlab
+
+    u, v, counts = S.ring_params(template, 12000, np.random.default_rng(0))
+    faces = S.stitch_rings(u, counts)
+    for k in (1, 6):
+        sp = S.sample_subject(np.random.default_rng([0, 0, k]))
+        X = S.surface_points(template, sp, expr, hair, u, v)
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(X, faces))
+        ms.compute_selection_by_self_intersections_per_face()
+        assert ms.current_mesh().selected_face_number() == 0
+
+
 def test_expressions_deform_the_face(template):
     sp = S.mean_subject()
     lu, lv = template.landmark_uv.T

@@ -176,7 +176,7 @@ properties:
     default: {}
     description: Test-scan fitting settings (i3dmm.fit.FitConfig; checked in depth there).
     properties:
-      iterations: {type: integer, minimum: 1, default: 100, description: Adam iterations per restart.}
+      iterations: {type: integer, minimum: 1, default: 80, description: Adam iterations per restart.}
       samples_per_step: {type: integer, minimum: 1, default: 2048, description: Samples per iteration.}
       lr: {type: number, exclusiveMinimum: 0, default: 0.005, description: Initial learning rate.}
       lr_decay: {type: number, default: 0.1, description: Factor applied once at lr_decay_at.}
