@@ -2,6 +2,7 @@
 reference SDF replaced by nothing: we time the network evaluations per traced image).
 
 Usage: .venv/bin/python bench/spheretrace.py [--size 96] [--device cpu|cuda] [--threads 2]
+       [--autocast]
 """
 
 import argparse
@@ -22,13 +23,14 @@ def main():
     ap.add_argument("--size", type=int, default=96)
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--autocast", action="store_true", help="bf16 network (normals in fp32)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cam = orbit_camera(20, 0, 4.2, 30, args.size, args.size)
     cfg = TraceConfig()
     model = I3DMM(ModelConfig()).to(args.device).eval()
     zg = torch.zeros(model.geo_dim, device=args.device)
-    sdf_model, _ = model_torch_fns(model, zg, None)
+    sdf_model, _ = model_torch_fns(model, zg, None, autocast=args.autocast)
 
     def model_sphere(x):  # the network's cost, a sphere's geometry
         return sdf_model(x) * 0.0 + sphere_sdf(x)

@@ -78,6 +78,8 @@ class AppsConfig:
     image_size: int = 64
     distance: float = 4.2
     fov_deg: float = 30.0
+    #: bf16 autocast of the networks while tracing (normals in fp32): ~5x faster on AMX CPUs.
+    autocast: bool = True
     #: Sphere tracing and shading.
     trace: TraceConfig = field(default_factory=TraceConfig)
 
@@ -126,8 +128,9 @@ def render_codes(model, z_geo, z_col, cfg: AppsConfig, yaw_deg: float = 0.0, dev
 
     s = cfg.image_size
     cam = orbit_camera(yaw_deg, 0.0, cfg.distance, cfg.fov_deg, s, s)
-    sdf_fn, color_fn = model_torch_fns(model, z_geo, z_col)
-    geo, col, _ = render_views(sdf_fn, color_fn, cam, s, s, cfg.trace, device)
+    sdf_fn, color_fn = model_torch_fns(model, z_geo, z_col, autocast=cfg.autocast)
+    exact_sdf, _ = model_torch_fns(model, z_geo, None)
+    geo, col, _ = render_views(sdf_fn, color_fn, cam, s, s, cfg.trace, device, exact_sdf)
     return to_uint8(geo), to_uint8(col)
 
 

@@ -203,7 +203,7 @@ def error_histogram(errors: dict[str, np.ndarray], max_mm: float = 20.0, bins: i
             lw=1.5,
             label=f"{name}: mean {s['mean']:.2f}, median {s['median']:.2f} mm",
         )
-    ax.set_xlabel("correspondence error (mm)")
+    ax.set_xlabel(f"correspondence error (mm; larger errors counted at {max_mm:g})")
     ax.set_ylabel("density")
     ax.legend(fontsize=7)
     fig.tight_layout()

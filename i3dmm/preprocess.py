@@ -170,8 +170,13 @@ def run_align(
     return summary
 
 
-def run_register(scan: str, lifted_path: PathLike, summary_path: PathLike, cfg, out) -> float:
-    """Align one (test) scan onto the training mean face; returns its residual (mm)."""
+def run_register(
+    scan: str, lifted_path: PathLike, summary_path: PathLike, cfg: AlignConfig, out: PathLike
+) -> float:
+    """Align one (test) scan onto the training mean landmarks; returns its face RMS (mm).
+
+    Test scans do not enter the synchronisation, so adding one never moves a training scan.
+    """
     summary = io.read_json(summary_path)
     mean = np.array(summary["mean_landmarks"], dtype=float)
     lm, unit_mm = read_lifted(scan, lifted_path)

@@ -245,17 +245,23 @@ def generate_samples(
         np.array([KIND_UNIFORM, KIND_LANDMARK, KIND_CUBE], dtype=np.uint8),
         [counts[KIND_UNIFORM], counts[KIND_LANDMARK], counts[KIND_CUBE]],
     )
-    order = rng.permutation(len(points))
-    points, kind = points[order], kind[order]
-
-    query = surface.query_surface(vertices, faces, points, cfg.sign_rays, nthreads)
+    # Query in Morton order (coherent BVH traversals), output shuffled: output row i is
+    # generated point shuffle[i], found at row from_morton[shuffle[i]] of the query.
+    shuffle = rng.permutation(len(points))
+    morton = surface.morton_order(points)
+    query = surface.query_surface(
+        vertices, faces, points[morton], cfg.sign_rays, nthreads, coherent=False
+    )
     rgb = surface.surface_colors(faces, query.face_ids, query.uv, **colors)
+    from_morton = np.empty_like(morton)
+    from_morton[morton] = np.arange(len(morton))
+    rows = from_morton[shuffle]
     return {
-        "points": points.astype(np.float32),
-        "sdf": query.sdf.astype(np.float32),
-        "rgb": rgb.astype(np.float32),
+        "points": points[shuffle].astype(np.float32),
+        "sdf": query.sdf[rows].astype(np.float32),
+        "rgb": rgb[rows].astype(np.float32),
         "landmarks": np.asarray(landmarks, dtype=np.float32),
-        "kind": kind,
+        "kind": kind[shuffle],
     }
 
 

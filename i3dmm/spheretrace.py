@@ -43,7 +43,7 @@ class TraceConfig:
     #: Rays per network call.
     batch_rays: int = 32768
     #: Central-difference step of the normals (model units).
-    normal_eps: float = 2e-3
+    normal_eps: float = 4e-3
     #: Blinn-Phong weights: ambient, diffuse, specular, and the specular exponent.
     ambient: float = 0.15
     diffuse: float = 0.75
@@ -170,8 +170,13 @@ def trace_image(
     height: int,
     cfg: TraceConfig,
     device: str | torch.device = "cpu",
+    normal_fn: TorchFn | None = None,
 ) -> Trace:
-    """Sphere-trace every pixel of ``camera`` against ``sdf_fn`` (evaluated on ``device``)."""
+    """Sphere-trace every pixel of ``camera`` against ``sdf_fn`` (evaluated on ``device``).
+
+    Normals are central differences of ``normal_fn`` (default ``sdf_fn``), e.g. an fp32
+    version of a bf16 ``sdf_fn``.
+    """
     cfg.check()
     o_np, d_np = camera_rays(camera, width, height)
     o = torch.as_tensor(o_np, dtype=torch.float32, device=device)
@@ -179,9 +184,8 @@ def trace_image(
     t, hit, evaluations = sphere_trace(sdf_fn, o, d, cfg)
     pts = o + torch.where(hit, t, torch.zeros_like(t))[:, None] * d
     normals = torch.full_like(pts, float("nan"))
-    normals[hit] = _chunked(
-        lambda p: sdf_normals(sdf_fn, p, cfg.normal_eps), pts[hit], cfg.batch_rays
-    )
+    nfn = normal_fn or sdf_fn
+    normals[hit] = _chunked(lambda p: sdf_normals(nfn, p, cfg.normal_eps), pts[hit], cfg.batch_rays)
     pts[~hit] = float("nan")
     hit_np = hit.cpu().numpy()
     depth = np.full(len(hit_np), np.inf)
@@ -257,11 +261,13 @@ def shade_color(
     return img
 
 
-def model_torch_fns(model, z_geo: torch.Tensor, z_col: torch.Tensor | None = None):
+def model_torch_fns(model, z_geo: torch.Tensor, z_col: torch.Tensor | None = None, autocast=False):
     """Torch callables of an ``I3DMM`` with one scan's codes, on the model's device.
 
     ``z_geo`` (Dg,), ``z_col`` (Dc,) or None. Returns ``(sdf_fn, color_fn)``: (M, 3) -> (M,) and
-    (M, 3) -> (M, 3) (colour clamped to [0, 1]; None without ``z_col``).
+    (M, 3) -> (M, 3) (colour clamped to [0, 1]; None without ``z_col``), float32 outputs.
+    ``autocast`` runs the networks in bf16 (several times faster on CPUs with AMX and on GPUs;
+    use an fp32 ``sdf_fn`` for the normals, see :func:`trace_image`).
     """
     param = next(model.parameters())
     zg = torch.as_tensor(z_geo, dtype=torch.float32, device=param.device).reshape(1, -1)
@@ -269,15 +275,20 @@ def model_torch_fns(model, z_geo: torch.Tensor, z_col: torch.Tensor | None = Non
     if z_col is not None:
         zc = torch.as_tensor(z_col, dtype=torch.float32, device=param.device).reshape(1, -1)
 
+    def _ctx():
+        return torch.autocast(param.device.type, dtype=torch.bfloat16, enabled=bool(autocast))
+
     @torch.no_grad()
     def sdf_fn(x: torch.Tensor) -> torch.Tensor:
         xb = x.to(param.device, torch.float32)[None]
-        return model.reference_sdf(xb + model.deform(xb, zg))[0]
+        with _ctx():
+            return model.reference_sdf(xb + model.deform(xb, zg))[0].float()
 
     @torch.no_grad()
     def color_fn(x: torch.Tensor) -> torch.Tensor:
         xb = x.to(param.device, torch.float32)[None]
-        return model.color(xb + model.deform(xb, zg), zc)[0].clamp(0, 1)
+        with _ctx():
+            return model.color(xb + model.deform(xb, zg), zc)[0].float().clamp(0, 1)
 
     return sdf_fn, (color_fn if zc is not None else None)
 
@@ -312,9 +323,10 @@ def render_views(
     height: int,
     cfg: TraceConfig,
     device: str | torch.device = "cpu",
+    normal_fn: TorchFn | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, Trace]:
     """Geometry (Blinn-Phong) and colour (gamma) renders, (H, W, 3) float32, and the trace."""
-    trace = trace_image(sdf_fn, camera, width, height, cfg, device)
+    trace = trace_image(sdf_fn, camera, width, height, cfg, device, normal_fn)
     geo = shade_geometry(trace, camera, cfg)
     col = None if color_fn is None else shade_color(trace, color_fn, cfg, device)
     return geo, col, trace

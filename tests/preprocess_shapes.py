@@ -63,12 +63,12 @@ def head_mesh():
     return revolution(head_radius, ys, n_around=96)
 
 
-def write_scan(root, scan, subject=0, split="train", seed=0, units="mm", face=None):
+def write_scan(root, scan, subject=0, split="train", seed=0, units="mm", face=None, ears=None):
     """Write one posed head scan (PLY with vertex colours + landmarks JSON) under ``root``.
 
-    ``subject`` scales the head; the pose is random from ``seed``; ``face`` (8, 3) canonical mm
-    overrides the face landmarks. Returns the sheet row (dict) and the true pose (4, 4,
-    canonical mm -> raw units).
+    ``subject`` scales the head; the pose is random from ``seed``; ``face`` (8, 3) and ``ears``
+    (4, 3, left ear; the right one is always covered) in canonical mm override the landmarks.
+    Returns the sheet row (dict) and the true pose (4, 4, canonical mm -> raw units).
     """
     import json
     from pathlib import Path
@@ -84,7 +84,8 @@ def write_scan(root, scan, subject=0, split="train", seed=0, units="mm", face=No
     v, f = head_mesh()
     v = v * s
     face = HEAD_FACE * s if face is None else np.asarray(face)
-    ears = np.array([[88.0, 30, 0], [88, -30, 0], [90, 0, 15], [90, 0, -15]]) * s
+    if ears is None:
+        ears = np.array([[88.0, 30, 0], [88, -30, 0], [90, 0, 15], [90, 0, -15]]) * s
     R = Rotation.from_euler("xyz", rng.uniform(-30, 30, 3), degrees=True).as_matrix()
     unit = UNITS_TO_MM[units]
     pose = np.eye(4)

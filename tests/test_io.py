@@ -84,3 +84,8 @@ def test_obj_round_trip_with_texture_and_missing_texture(tmp_path):
 def test_npz_round_trip(tmp_path):
     io.write_npz(tmp_path / "s.npz", a=np.arange(3, dtype=np.float32))
     assert io.read_npz(tmp_path / "s.npz")["a"].dtype == np.float32
+
+
+def test_atomic_outputs_are_readable_by_others(tmp_path):
+    io.write_text(tmp_path / "a.txt", "x")
+    assert (tmp_path / "a.txt").stat().st_mode & 0o044 == 0o044

@@ -18,13 +18,18 @@ from i3dmm import io
 from i3dmm.align import apply, procrustes
 
 ROOT = Path(__file__).resolve().parents[1]
-SNAKEFILE = ROOT / "workflow" / "Snakefile"
 TARGETS = ["results/qa/preprocess.tsv", "results/qa/preprocess_grid.png"]
 
 
 def make_project(tmp: Path, scans):
-    """A working directory with config/config.yaml and a sheet of synthetic scans."""
-    shutil.copytree(ROOT / "config", tmp / "config")
+    """A working directory with config/config.yaml and a sheet of synthetic scans.
+
+    The workflow and the library are copied too, so that edits of the checkout while the test
+    runs (the rules list library files as inputs) cannot change the planned jobs.
+    """
+    ignore = shutil.ignore_patterns("__pycache__", ".snakemake")
+    for name in ("config", "workflow", "i3dmm"):
+        shutil.copytree(ROOT / name, tmp / name, ignore=ignore)
     cfg = (tmp / "config" / "config.yaml").read_text()
     cfg = re.sub(r"(?m)^scans: .*$", "scans: data/scans.tsv", cfg)
     (tmp / "config" / "config.yaml").write_text(cfg)
@@ -39,9 +44,10 @@ def add_rows(tmp: Path, rows):
 
 
 def snakemake(tmp: Path, *args, check=True):
-    cmd = [sys.executable, "-m", "snakemake", "-s", str(SNAKEFILE), "-d", str(tmp)]
+    snakefile = tmp / "workflow" / "Snakefile"
+    cmd = [sys.executable, "-m", "snakemake", "-s", str(snakefile), "-d", str(tmp)]
     cmd += ["--cores", "2", *args]
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env = dict(os.environ, PYTHONPATH=str(tmp))
     out = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp, env=env)
     if check and out.returncode != 0:
         raise AssertionError(out.stdout + out.stderr)
@@ -106,13 +112,15 @@ def test_end_to_end_incremental_and_bad_input(tmp_path):
     }
     snakemake(tmp_path, *TARGETS)
 
-    # 2. A new training scan with the mean face: the synchronisation re-runs, but every
+    # 2. A new training scan with the mean landmarks: the synchronisation re-runs, but every
     #    transform stays within tolerance, so after `align_all` only the new scan is closed.
     summary = io.read_json(tmp_path / "results/align/summary.json")
-    mean_face = np.array(summary["mean_landmarks"][:8])
+    mean = np.array(summary["mean_landmarks"], dtype=float)
     subject1 = HEAD_FACE * np.array([1.05, 0.97, 1.02])  # write_scan's subject 1 scaling
-    face = apply(procrustes(mean_face, subject1), mean_face)  # mean face placed on the head
-    row, _ = write_scan(tmp_path / "data", "m0", 1, "train", seed=7, face=face)
+    placed = apply(procrustes(mean[:8], subject1), mean[:12])  # mean landmarks on the head
+    row, _ = write_scan(
+        tmp_path / "data", "m0", 1, "train", seed=7, face=placed[:8], ears=placed[8:12]
+    )
     add_rows(tmp_path, [row])
     before = {s: (tmp_path / f"results/align/{s}.json").read_bytes() for s in ("a0", "a1", "b0")}
     snakemake(tmp_path, "align_all")

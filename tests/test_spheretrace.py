@@ -115,6 +115,9 @@ def test_model_fns_render_batched_equals_unbatched():
     out = model(x, zg, zc)
     assert torch.allclose(sdf_fn(x), out["sdf"], atol=1e-6)
     assert torch.allclose(color_fn(x), out["rgb"].clamp(0, 1), atol=1e-6)
+    fast, _ = model_torch_fns(model, zg, zc, autocast=True)
+    assert fast(x).dtype == torch.float32
+    assert torch.allclose(fast(x), out["sdf"], atol=0.05)
     cam = orbit_camera(0, 0, 3.0, 40, 12, 10)
     a = render_views(sdf_fn, color_fn, cam, 12, 10, TraceConfig(batch_rays=7))
     b = render_views(sdf_fn, color_fn, cam, 12, 10, TraceConfig())

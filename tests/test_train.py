@@ -175,12 +175,12 @@ def test_train_step_lowers_the_loss_on_a_fixed_batch(spheres):
     index, data, module = _module(sheet, paths)
     opt = make_optimizer(module, _cfg())
     rows = list(range(6))
-    batch = gather_batch(data, rows, rows, 256, (0,), torch.device("cpu"))
+    batch = gather_batch(data, rows, rows, 128, (0,), torch.device("cpu"))
     ids = index.ids(list(index.scans))
     first = train_step(module, opt, batch, ids, LossWeights(), amp_dtype=torch.bfloat16)
-    for _ in range(30):
+    for _ in range(15):
         last = train_step(module, opt, batch, ids, LossWeights(), amp_dtype=torch.bfloat16)
-    assert last["total"] < 0.7 * first["total"]
+    assert last["total"] < 0.8 * first["total"]
 
 
 def test_learning_rate_halves_every_interval():

@@ -40,7 +40,7 @@ rule apps_texture_transfer:
         dst=test_scan_regex(),
     conda:
         CONDA_ENV
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     params:
@@ -76,7 +76,7 @@ rule apps_correspondence:
         "benchmarks/apps/correspondence.tsv"
     conda:
         CONDA_ENV
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     params:
@@ -105,14 +105,19 @@ rule apps_annotation:
             category="Applications",
             subcategory="Annotation transfer",
         ),
-        table="results/tables/landmark_transfer.csv",
+        table=report(
+            "results/tables/landmark_transfer.csv",
+            caption="../report/apps_annotation.rst",
+            category="Applications",
+            subcategory="Annotation transfer",
+        ),
     log:
         "logs/apps/annotation.log",
     benchmark:
         "benchmarks/apps/annotation.tsv"
     conda:
         CONDA_ENV
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     params:
@@ -142,7 +147,7 @@ rule apps_components:
         "benchmarks/apps/components.tsv"
     conda:
         CONDA_ENV
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     params:
@@ -173,7 +178,7 @@ rule apps_edit:
         scan=test_scan_regex(),
     conda:
         CONDA_ENV
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     params:
@@ -206,7 +211,7 @@ rule apps_sample:
         "benchmarks/apps/samples.tsv"
     conda:
         CONDA_ENV
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     params:
@@ -241,7 +246,7 @@ rule apps_completion:
         hairstyle="|".join(apps_config().completion_hairstyles),
     conda:
         CONDA_ENV
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     params:
@@ -276,7 +281,7 @@ rule apps_completion_figure:
         scan=test_scan_regex(),
     conda:
         CONDA_ENV
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     params:

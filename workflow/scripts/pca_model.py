@@ -28,7 +28,7 @@ for scan, raw, truth, tf, head in zip(
         raise ScanError(scan, f"{len(tpts)} template points for {len(mesh.vertices)} vertices")
     scans.append((mesh.vertices, vertex_colors(mesh), tpts, io.read_json(tf)["matrix"]))
     h = io.load_mesh(head, scan)
-    heads.append(sample_surface(h.vertices, h.faces, cfg.nearest_points, cfg.seed)[0])
+    heads.append(sample_surface(h.vertices, h.faces, cfg.points, cfg.seed)[0])
 template_lm = np.asarray(io.read_json(snakemake.input.template_json)["landmarks"], float)
 model = pca_from_correspondences(
     io.load_mesh(snakemake.input.template), template_lm, scans, cfg.pca_components, heads
