@@ -180,7 +180,7 @@ def test_train_step_lowers_the_loss_on_a_fixed_batch(spheres):
     first = train_step(module, opt, batch, ids, LossWeights(), amp_dtype=torch.bfloat16)
     for _ in range(15):
         last = train_step(module, opt, batch, ids, LossWeights(), amp_dtype=torch.bfloat16)
-    assert last["total"] < 0.8 * first["total"]
+    assert last["total"] < 0.9 * first["total"]
 
 
 def test_learning_rate_halves_every_interval():

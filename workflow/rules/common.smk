@@ -68,8 +68,24 @@ def synth_targets():
 
 
 # -- preprocess --
+def _test_scan_regex():
+    """Wildcard pattern matching exactly the test scans (never 'summary')."""
+    return "|".join(re.escape(s) for s in TEST_SCANS) or "(?!)"
+
+
+def preprocess_cfg(step):
+    """One step's sub-section of the `preprocess` config section."""
+    return stage_config("preprocess").get(step, {}) or {}
+
+
+def align_record(wildcards):
+    return f"results/align/{wildcards.scan}.json"
+
+
 def preprocess_targets():
-    return []
+    if len(TRAIN_SCANS) < 2:
+        return []
+    return ["results/qa/preprocess_grid.png", "results/qa/preprocess.tsv"]
 
 
 # -- sample --

@@ -17,20 +17,6 @@ PREPROCESS_CFG = from_mapping(
 from_mapping(LandmarkConfig, stage_config("landmarks"), prefix="landmarks.")
 
 
-def _test_scan_regex():
-    """Wildcard pattern matching exactly the test scans (never 'summary')."""
-    return "|".join(re.escape(s) for s in TEST_SCANS) or "(?!)"
-
-
-def preprocess_cfg(step):
-    """One step's sub-section of the `preprocess` config section."""
-    return stage_config("preprocess").get(step, {}) or {}
-
-
-def align_record(wildcards):
-    return f"results/align/{wildcards.scan}.json"
-
-
 rule lift_landmarks:
     """Lift the 8 face landmarks to the mesh (ray casting; dlib detection if needed)."""
     input:
@@ -42,6 +28,8 @@ rule lift_landmarks:
         "logs/landmarks/{scan}.log",
     benchmark:
         "benchmarks/landmarks/{scan}.tsv"
+    conda:
+        CONDA_ENV
     params:
         cfg=stage_config("landmarks"),
     script:
@@ -60,6 +48,8 @@ rule crop:
         "logs/crop/{scan}.log",
     benchmark:
         "benchmarks/crop/{scan}.tsv"
+    conda:
+        CONDA_ENV
     params:
         cfg=preprocess_cfg("crop"),
     script:
@@ -79,6 +69,8 @@ rule align:
         "logs/align/align.log",
     benchmark:
         "benchmarks/align.tsv"
+    conda:
+        CONDA_ENV
     params:
         scans=TRAIN_SCANS,
         cfg=preprocess_cfg("align"),
@@ -98,6 +90,8 @@ rule register:
         "logs/align/{scan}.log",
     wildcard_constraints:
         scan=_test_scan_regex(),
+    conda:
+        CONDA_ENV
     params:
         cfg=preprocess_cfg("align"),
     script:
@@ -125,6 +119,8 @@ rule close:
         "logs/close/{scan}.log",
     benchmark:
         "benchmarks/close/{scan}.tsv"
+    conda:
+        CONDA_ENV
     params:
         cfg=preprocess_cfg("close"),
     script:
@@ -141,6 +137,8 @@ rule qa_render:
         "results/qa/preprocess/{scan}.png",
     log:
         "logs/qa/preprocess/{scan}.log",
+    conda:
+        CONDA_ENV
     params:
         size=PREPROCESS_CFG.qa.size,
     script:
@@ -160,15 +158,11 @@ rule qa_preprocess:
         table="results/qa/preprocess.tsv",
     log:
         "logs/qa/preprocess.log",
+    conda:
+        CONDA_ENV
     params:
         scans=ALL_SCANS,
         splits=[SHEET.loc[s, "split"] for s in ALL_SCANS],
         cols=PREPROCESS_CFG.qa.cols,
     script:
         "../scripts/qa_preprocess.py"
-
-
-def preprocess_targets():
-    if len(TRAIN_SCANS) < 2:
-        return []
-    return ["results/qa/preprocess_grid.png", "results/qa/preprocess.tsv"]
