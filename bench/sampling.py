@@ -223,14 +223,15 @@ def main() -> None:
         from mesh_to_sdf.surface_point_cloud import sample_from_mesh
 
         m2s_mesh = trimesh.Trimesh(v, f, process=False)
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         cloud = sample_from_mesh(m2s_mesh, sample_point_count=args.m2s_points)
-        t_build = time.perf_counter() - t0
+        t_build, c_build = time.perf_counter() - t0, time.process_time() - c0
         sub = rng.choice(n, size=min(args.m2s_queries, n), replace=False)
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         m2s_sdf = cloud.get_sdf(pts[sub].astype(np.float64))
-        t_q = time.perf_counter() - t0
+        t_q, c_q = time.perf_counter() - t0, time.process_time() - c0
         t_est = t_build + t_q * n / len(sub)
+        CPU["mesh-to-sdf sample_from_mesh+get_sdf (extrap.)"] = c_build + c_q * n / len(sub)
         print(
             f"mesh-to-sdf: build {t_build:.1f} s ({args.m2s_points} surface points + KD-tree), "
             f"query {len(sub) / t_q:.0f}/s; {n} samples extrapolated {t_est:.1f} s; "

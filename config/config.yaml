@@ -20,11 +20,12 @@ synth:
   # Every 3rd subject has long hair; odd short-haired training subjects get a neutral long scan.
   long_every: 3
   extra_long: true
-  # Mesh and image sizes: vertices per scan (+-10%), texture side, front photo.
+  # Mesh and image sizes: vertices per scan (+-10%), texture side, front photo (a rig's
+  # front camera is several megapixels; at 1 px detector noise this sets the landmark accuracy).
   vertices: 30000
   texture_size: 1024
-  image_width: 512
-  image_height: 640
+  image_width: 1024
+  image_height: 1280
   # Surface noise (mm, along the normal) on skin and in hair.
   noise_mm: 0.25
   hair_noise_mm: 1.2
@@ -225,7 +226,7 @@ apps:
   edits: ["geo_id:0:2", "col_id:0:2", "hairstyle:long", "cap:cap1"]
   grid_components: 2         # identity PCs per space in the components figure
   grid_sigmas: [-2.0, 2.0]
-  n_samples: 6               # random heads (i3dmm sample -n)
+  n_samples: 4               # random heads (i3dmm sample -n)
   seed: 0
   sample_geo_id_std: 0.1     # supplementary recipe: N(0, 0.1), N(0, 0.1), N(0, 0.25)
   sample_col_id_std: 0.1

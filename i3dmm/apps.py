@@ -50,7 +50,7 @@ class AppsConfig:
     #: ... at these multiples of their standard deviation.
     grid_sigmas: tuple[float, ...] = (-2.0, 2.0)
     #: Random heads written by the ``apps`` target (and the default of ``i3dmm sample -n``).
-    n_samples: int = 6
+    n_samples: int = 4
     #: Seed of the random heads.
     seed: int = 0
     #: Std of the random PCA weights: identity geometry, identity colour, expression
@@ -809,3 +809,10 @@ def run_edit(
         after = render_codes(ckpt.model, g, c, cfg, yaw_deg=20, device=device)
         tiles = [before[1], _labelled(after[1], " ".join(specs)), before[0], after[0]]
         io.write_image(out_png, tile_images(tiles, cols=2))
+
+
+def as_paths(value) -> list[str]:
+    """A path or a list of paths -> list of str (Snakemake hands a one-file list as a str)."""
+    if isinstance(value, str | bytes) or not hasattr(value, "__iter__"):
+        return [str(value)]
+    return [str(v) for v in value]

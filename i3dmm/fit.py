@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -99,6 +100,7 @@ def fit_latents(
     weights: LossWeights,
     device: str = "cpu",
     latent_scale: float = 1.0,
+    code_loss: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
 ) -> FitResult:
     """Optimise one scan's codes with the network frozen.
 
@@ -106,6 +108,8 @@ def fit_latents(
     ``z_geo_init`` (D_geo,), ``z_col_init`` (D_col,) the start (mean training codes).
     ``latent_scale`` multiplies w_r as in training (e.g. 1 / samples for the per-sample
     normalisation of the official code).
+    ``code_loss(z_geo, z_col) -> scalar`` (1-D codes), if given, is added to the loss (e.g. the
+    hairstyle regulariser of face completion, :func:`i3dmm.apps.hairstyle_regularizer`).
     Returns a :class:`FitResult` with codes on the CPU.
     """
     points = np.asarray(points, dtype=np.float32)
@@ -166,6 +170,10 @@ def fit_latents(
                 dev,
                 latent_scale,
             )
+            if code_loss is not None:
+                extra = code_loss(zg, zc)
+                loss = loss + extra
+                terms = dict(terms, code=extra.detach(), total=loss.detach())
             opt_g.zero_grad(set_to_none=True)
             opt_c.zero_grad(set_to_none=True)
             loss.backward()
@@ -174,6 +182,10 @@ def fit_latents(
             history.append({k: float(v) for k, v in terms.items()})
             if it % 50 == 0 or it == cfg.iterations - 1:
                 log.info("restart %d iteration %d loss %.5f", r, it, history[-1]["total"])
+        if cfg.restarts == 1:  # nothing to compare: skip the extra pass
+            restart_losses.append(history[-1]["total"])
+            best = (history[-1]["total"], zg.detach().cpu(), zc.detach().cpu(), history)
+            break
         with torch.no_grad():
             final, _ = _loss(
                 model,
@@ -187,6 +199,8 @@ def fit_latents(
                 dev,
                 latent_scale,
             )
+            if code_loss is not None:
+                final = final + code_loss(zg, zc)
         restart_losses.append(float(final))
         if best is None or float(final) < best[0]:
             best = (float(final), zg.detach().cpu(), zc.detach().cpu(), history)

@@ -50,7 +50,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from i3dmm import surface
-from i3dmm.contract import ALL_LANDMARKS, EYE_CORNERS, LEFT_EAR, MOUTH_CORNERS, NOSE_TIP, RIGHT_EAR
+from i3dmm.contract import (
+    ALL_LANDMARKS,
+    EYE_CORNERS,
+    LEFT_EAR,
+    MOUTH_CORNERS,
+    NOSE_TIP,
+    RIGHT_EAR,
+    ScanError,
+)
 
 KIND_UNIFORM = 0
 KIND_LANDMARK = 1
@@ -220,6 +228,10 @@ def generate_samples(
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
+    if np.shape(landmarks) != (len(ALL_LANDMARKS), 3):
+        raise ValueError(f"landmarks must have shape (16, 3), got {np.shape(landmarks)}")
+    if not colors:
+        raise ValueError("colors must give vertex_colors or tex_coords + texture")
     counts = sample_counts(cfg)
     diag = float(np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0)))
     uniform, _, _ = surface.sample_on_faces(vertices, faces, counts[KIND_UNIFORM], rng)
@@ -271,8 +283,6 @@ def sample_scan(
     """Samples of one preprocessed head (``trimesh.Trimesh``, model frame), see
     :func:`generate_samples`. Raises :class:`~i3dmm.contract.ScanError` for an open mesh or
     unusable landmarks."""
-    from i3dmm.contract import ScanError
-
     lm = np.asarray(landmarks, dtype=np.float64)
     if lm.shape != (len(ALL_LANDMARKS), 3):
         raise ScanError(scan, f"landmarks must have shape (16, 3), got {lm.shape}")
@@ -320,7 +330,6 @@ def run_sample(scan: str, head_path, landmarks_path, cfg: SamplingConfig, out, n
     import time
 
     from i3dmm import io
-    from i3dmm.contract import ScanError
 
     log = logging.getLogger("i3dmm.sampling")
     mesh = io.load_mesh(head_path, scan)

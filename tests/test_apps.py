@@ -601,3 +601,13 @@ def test_cli_sample_and_edit(checkpoint, tmp_path):
         ]
     )
     assert len(io.load_mesh(out).vertices) > 0
+
+
+def test_as_paths():
+    from pathlib import Path
+
+    from i3dmm.apps import as_paths
+
+    assert as_paths("a/b.ply") == ["a/b.ply"]
+    assert as_paths(["x", Path("y")]) == ["x", "y"]
+    assert as_paths([]) == []

@@ -40,7 +40,7 @@ def test_fit_recovers_generating_codes_and_freezes_the_network():
     x, s, c = samples_of(model, z_geo, z_col)
     before = {k: v.clone() for k, v in model.state_dict().items()}
     weights = LossWeights(deform=0.0, latent=0.0)  # the generating codes have loss 0
-    cfg = FitConfig(iterations=150, samples_per_step=512, lr=3e-2, autocast=False)
+    cfg = FitConfig(iterations=80, samples_per_step=256, lr=5e-2, autocast=False)
     res = fit_latents(model, x, s, c, torch.zeros(6), torch.zeros(4), cfg, weights)
     assert res.history[-1]["total"] < 0.2 * res.history[0]["total"]
     assert res.z_geo.shape == (6,) and res.z_col.shape == (4,)

@@ -2,7 +2,7 @@
 
 import torch
 
-from i3dmm.apps import AppsConfig, run_annotation
+from i3dmm.apps import AppsConfig, as_paths, run_annotation
 from i3dmm.config import from_mapping
 from i3dmm.fit import pick_device
 from i3dmm.log import setup_logging
@@ -12,8 +12,10 @@ torch.set_num_threads(snakemake.threads)
 inp, out, par = snakemake.input, snakemake.output, snakemake.params
 kinds = {"latents": "latents", "mesh": "meshes", "transform": "transforms"}
 kinds |= {"landmarks": "landmarks", "raw": "raw"}
-scans = {s: {k: inp[v][i] for k, v in kinds.items()} for i, s in enumerate(par.scans)}
-truths = dict(zip(par.scans, inp.truth, strict=True)) if len(inp.truth) else {}
-meshes = dict(zip(par.scans, out.meshes, strict=True))
+files = {k: as_paths(inp[v]) for k, v in kinds.items()}
+scans = {s: {k: files[k][i] for k in kinds} for i, s in enumerate(par.scans)}
+truth = as_paths(getattr(inp, "truth", []))  # empty without generator truth
+truths = dict(zip(par.scans, truth, strict=True)) if truth else {}
+meshes = dict(zip(par.scans, as_paths(out.meshes), strict=True))
 cfg = from_mapping(AppsConfig, par.cfg, prefix="apps.")
 run_annotation(inp.model, par.source, scans, truths, meshes, out.png, out.table, cfg, pick_device())

@@ -2,7 +2,7 @@
 
 import torch
 
-from i3dmm.apps import AppsConfig, run_completion_figure
+from i3dmm.apps import AppsConfig, as_paths, run_completion_figure
 from i3dmm.config import from_mapping
 from i3dmm.fit import pick_device
 from i3dmm.log import setup_logging
@@ -14,7 +14,7 @@ run_completion_figure(
     inp.model,
     inp.head,
     inp.landmarks,
-    dict(zip(par.hairstyles, inp.latents, strict=True)),
+    dict(zip(par.hairstyles, as_paths(inp.latents), strict=True)),
     snakemake.output.png,
     from_mapping(AppsConfig, par.cfg, prefix="apps."),
     pick_device(),

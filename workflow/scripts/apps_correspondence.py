@@ -2,7 +2,7 @@
 
 import torch
 
-from i3dmm.apps import AppsConfig, run_correspondence
+from i3dmm.apps import AppsConfig, as_paths, run_correspondence
 from i3dmm.config import from_mapping
 from i3dmm.fit import pick_device
 from i3dmm.log import setup_logging
@@ -12,7 +12,8 @@ torch.set_num_threads(snakemake.threads)
 inp = snakemake.input
 kinds = {"latents": "latents", "mesh": "meshes", "transform": "transforms"}
 kinds |= {"landmarks": "landmarks", "raw": "raw", "truth": "truth"}
-scans = {s: {k: inp[v][i] for k, v in kinds.items()} for i, s in enumerate(snakemake.params.scans)}
+files = {k: as_paths(inp[v]) for k, v in kinds.items()}
+scans = {s: {k: files[k][i] for k in kinds} for i, s in enumerate(snakemake.params.scans)}
 out = snakemake.output
 cfg = from_mapping(AppsConfig, snakemake.params.cfg, prefix="apps.")
 run_correspondence(inp.model, scans, out.table, out.png, out.summary, cfg, pick_device())

@@ -2,7 +2,7 @@
 
 import torch
 
-from i3dmm.apps import AppsConfig, run_edits
+from i3dmm.apps import AppsConfig, as_paths, run_edits
 from i3dmm.config import from_mapping
 from i3dmm.extract import ExtractConfig
 from i3dmm.fit import pick_device
@@ -13,4 +13,5 @@ torch.set_num_threads(snakemake.threads)
 cfg = from_mapping(AppsConfig, snakemake.params.cfg, prefix="apps.")
 extract = from_mapping(ExtractConfig, snakemake.params.extract, prefix="extract.")
 inp, out = snakemake.input, snakemake.output
-run_edits(inp.model, inp.latents, list(cfg.edits), out.meshes, out.png, cfg, extract, pick_device())
+meshes = as_paths(out.meshes)
+run_edits(inp.model, inp.latents, list(cfg.edits), meshes, out.png, cfg, extract, pick_device())

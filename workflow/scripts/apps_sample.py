@@ -2,7 +2,7 @@
 
 import torch
 
-from i3dmm.apps import AppsConfig, run_sampling
+from i3dmm.apps import AppsConfig, as_paths, run_sampling
 from i3dmm.config import from_mapping
 from i3dmm.extract import ExtractConfig
 from i3dmm.fit import pick_device
@@ -17,7 +17,7 @@ run_sampling(
     snakemake.input.model,
     cfg.n_samples,
     cfg.seed,
-    list(out.meshes),
+    as_paths(out.meshes) if cfg.n_samples else [],
     out.png,
     out.codes,
     cfg,

@@ -14,7 +14,8 @@ from i3dmm.train import TrainConfig, run_training
 
 log = setup_logging(snakemake.log[0], "i3dmm.train")
 section = dict(snakemake.params.train)
-section.setdefault("threads", snakemake.threads)
+if not section.get("threads"):  # 0: the rule's threads, shared by the processes
+    section["threads"] = max(1, snakemake.threads // section.get("processes", 1))
 model_cfg = from_mapping(ModelConfig, snakemake.params.model, prefix="model.")
 train_cfg = from_mapping(TrainConfig, section, prefix="train.")
 sheet = pd.DataFrame(snakemake.params.scans).assign(split="train", mesh="-", landmarks="-")
