@@ -9,6 +9,7 @@ workflow scripts and the CLI do the file I/O through :mod:`i3dmm.io`. Figures ar
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 
@@ -493,7 +494,9 @@ def run_correspondence(
 ) -> dict:
     """Correspondence evaluation of the fits of ``scans`` (scan -> paths ``latents``, ``mesh``,
     ``transform``, ``landmarks`` (preprocessed), ``raw`` (raw mesh), ``truth`` (truth npz)).
-    Writes the pair table, the error histogram and a summary; returns the summary."""
+    Writes the pair table, the error histogram and a summary; returns the summary. The table
+    and summary also hold the same fits matched by nearest point in the normalised frame
+    (``method`` / key ``no_deformation``), the reference the deformation field must beat."""
     from i3dmm import io
 
     ckpt = _load(model_path, device)
@@ -512,14 +515,23 @@ def run_correspondence(
             cfg,
         )
     table, errors = correspondence_evaluation(frames, cfg)
+    # reference: the same fits matched by nearest point in the normalised frame (no DeformNet)
+    plain = {k: dataclasses.replace(f, ref=f.verts) for k, f in frames.items()}
+    base_table, base_errors = correspondence_evaluation(plain, cfg)
+    table = pd.concat(
+        [table.assign(method="i3dmm"), base_table.assign(method="no_deformation")],
+        ignore_index=True,
+    )
     io.write_table(out_table, table)
-    io.save_figure(out_png, cr.error_histogram({f"i3DMM ({cfg.region})": errors}))
-    diag = table[table.source == table.target]
+    curves = {f"i3DMM ({cfg.region})": errors, "no deformation (nearest point)": base_errors}
+    io.save_figure(out_png, cr.error_histogram(curves))
+    diag = table[(table.source == table.target) & (table.method == "i3dmm")]
     summary = {
         "region": cfg.region,
         "scans": list(scans),
         "cross": cr.error_summary(errors),
         "identity_mean_mm": float(diag["mean_mm"].mean()) if len(diag) else float("nan"),
+        "no_deformation": cr.error_summary(base_errors),
     }
     io.write_json(out_json, summary)
     log.info("correspondence errors: %s", summary)

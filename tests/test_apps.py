@@ -526,6 +526,7 @@ def test_correspondence_and_annotation_steps_on_files(checkpoint, tmp_path):
     )
     assert summary["identity_mean_mm"] < 1e-6
     assert summary["cross"]["n"] == 1000 and summary["cross"]["median"] < 1e-6
+    assert summary["no_deformation"]["n"] == 1000
     table = run_annotation(
         checkpoint, "t0", scans, truths, outs, tmp_path / "a.png", tmp_path / "a.csv", cfg
     )

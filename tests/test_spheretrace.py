@@ -139,3 +139,46 @@ def test_trace_on_cuda_matches_cpu():
     b = trace_image(sphere_sdf, cam, 32, 24, TraceConfig(), "cuda")
     assert np.array_equal(a.mask, b.mask)
     assert np.allclose(a.depth[a.mask], b.depth[b.mask], atol=1e-4)
+
+
+def test_model_depth_agrees_with_ray_cast_of_its_extracted_mesh():
+    from i3dmm.extract import ExtractConfig, extract_model_mesh
+    from i3dmm.model import I3DMM, ModelConfig
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        cfg = ModelConfig(
+            n_frequencies=2,
+            ref_hidden=(32, 32),
+            deform_hidden=(16, 16),
+            deform_latent_in=(1,),
+            color_hidden=(16, 16),
+            color_latent_in=(1,),
+            **{f"{k}_dim": 4 for k in ("geo_id", "geo_ex", "geo_h", "col_id", "col_h")},
+        )
+        model = I3DMM(cfg, seed=0)
+        gen = torch.Generator().manual_seed(0)
+        opt = torch.optim.Adam(model.ref_net.parameters(), lr=2e-2)
+        for _ in range(150):  # RefNet ~ an ellipsoid-ish blob; DeformNet left random
+            x = torch.rand(1024, 3, generator=gen) * 2 - 1
+            target = (x * torch.tensor([1.0, 0.8, 1.2])).norm(dim=1) - 0.5
+            loss = (model.reference_sdf(x) - target).abs().mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        model.eval()
+        zg, zc = torch.zeros(cfg.geo_dim), torch.zeros(cfg.col_dim)
+        res = 64
+        mesh, _ = extract_model_mesh(model, zg, zc, ExtractConfig(res, res))
+        sdf_fn, _ = model_torch_fns(model, zg, zc)
+        w = h = 64
+        cam = orbit_camera(25, 15, 3.5, 35, w, h)
+        tr = trace_image(sdf_fn, cam, w, h, TraceConfig())
+        ref = render_mesh(mesh, cam, w, h)
+        both = tr.mask & ref.mask
+        assert both.sum() > 0.1 * w * h
+        err = np.abs(tr.depth[both] - ref.depth[both])
+        assert np.mean(err < 2.0 / res) >= 0.99
+    finally:
+        torch.set_num_threads(threads)
