@@ -7,7 +7,8 @@ For the demo and the paper model sizes this measures, in one run:
   computed once per scan, see i3dmm.model);
 - ceiling A: the same per-point layer shapes as bare bf16 matmuls (forward + both backward
   products, same row count), ceiling B: one 4096 x 4096 x 4096 bf16 matmul.
-Every timing is the best of ``--repeat`` runs (the machine is shared).
+Step and ceiling A are timed in turn ``--repeat`` times and the best of each is kept (the
+machine is shared, so load changes hit both alike).
 
     .venv/bin/python bench/train_step.py [--threads 2] [--repeat 5] [--points 16384]
 """
@@ -47,10 +48,10 @@ def point_layer_shapes(net: LatentMLP) -> list[tuple[int, int, bool]]:
     return shapes
 
 
-def matmul_ceiling(layers: list[tuple[int, int, int, bool]], repeat: int) -> tuple[float, float]:
+def matmul_ceiling(layers: list[tuple[int, int, int, bool]]):
     """Bare bf16 matmuls of the given (rows, in, out, input_grad) layers, forward + backward.
 
-    Returns (flops, seconds) of one pass over all layers."""
+    Returns (flops, run) with ``run()`` one pass over all layers."""
     ops = []
     for m, k, n, in_grad in layers:
         x = torch.randn(m, k, dtype=torch.bfloat16)
@@ -66,7 +67,20 @@ def matmul_ceiling(layers: list[tuple[int, int, int, bool]], repeat: int) -> tup
                 g @ w  # input gradient
 
     flops = sum(2 * m * k * n * (3 if in_grad else 2) for m, k, n, in_grad in layers)
-    return flops, best_time(run, repeat)
+    return flops, run
+
+
+def interleaved_best(fns: list, repeat: int) -> list[float]:
+    """Best time of each function, timed in turn ``repeat`` times (load changes hit all)."""
+    for fn in fns:
+        fn()
+    best = [float("inf")] * len(fns)
+    for _ in range(repeat):
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            fn()
+            best[i] = min(best[i], time.perf_counter() - t0)
+    return best
 
 
 def bench(name: str, model_cfg: ModelConfig, k: int, s: int, repeat: int) -> dict:
@@ -92,10 +106,6 @@ def bench(name: str, model_cfg: ModelConfig, k: int, s: int, repeat: int) -> dic
         "col_h": torch.arange(k) % 3,
     }
     weights = LossWeights()
-    step_s = best_time(lambda: train_step(module, opt, batch, ids, weights, 1e-4), repeat)
-    fp32_s = best_time(
-        lambda: train_step(module, opt, batch, ids, weights, 1e-4, amp_dtype=None), 1, 1
-    )
     counts = parameter_counts(model)
     n_pts = k * s
     rows = {"deform_net": k * (s + 16), "ref_net": n_pts, "color_net": n_pts}
@@ -103,7 +113,13 @@ def bench(name: str, model_cfg: ModelConfig, k: int, s: int, repeat: int) -> dic
         (rows[net], i, o, g) for net in rows for i, o, g in point_layer_shapes(getattr(model, net))
     ]
     exec_flops = sum(2 * m * i * o * (3 if g else 2) for m, i, o, g in layers)
-    ceil_flops, ceil_s = matmul_ceiling(layers, repeat)
+    ceil_flops, ceil_run = matmul_ceiling(layers)
+    step_s, ceil_s = interleaved_best(
+        [lambda: train_step(module, opt, batch, ids, weights, 1e-4), ceil_run], repeat
+    )
+    fp32_s = best_time(
+        lambda: train_step(module, opt, batch, ids, weights, 1e-4, amp_dtype=None), 2, 1
+    )
     nominal = 6 * counts["total"] * n_pts
     return {
         "config": name,

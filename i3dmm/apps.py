@@ -174,11 +174,17 @@ def texture_transfer_mesh(model, mesh_a, z_geo_a, mesh_b, z_geo_b):
     return colored_mesh(mesh_b.vertices, mesh_b.faces, cr.transfer_values(colors_a, ref_a, ref_b))
 
 
-def default_pairs(test_scans: list[str]) -> list[tuple[str, str]]:
-    """t0 -> t1 and t1 -> t0 (nothing for fewer than two test scans)."""
+def default_pairs(
+    test_scans: list[str], subjects: dict[str, str] | None = None
+) -> list[tuple[str, str]]:
+    """The first test scan and the next one of another subject (``subjects``: scan ->
+    subject; else simply the next scan), both ways. Nothing for fewer than two test scans."""
     if len(test_scans) < 2:
         return []
-    return [(test_scans[0], test_scans[1]), (test_scans[1], test_scans[0])]
+    a = test_scans[0]
+    others = [s for s in test_scans[1:] if subjects and subjects.get(s) != subjects.get(a)]
+    b = others[0] if others else test_scans[1]
+    return [(a, b), (b, a)]
 
 
 # ---------------------------------------------------------------------------------------------

@@ -98,8 +98,9 @@ def template_of(
 
     ``points`` (V, 3) model frame; the raw scan's vertices ``raw_verts`` (R, 3) in the same
     frame and triangles ``raw_faces`` (T, 3); ``template_points`` (R, 3) the vertices' truth
-    (canonical frame, mm), interpolated barycentrically over the closest triangle. Returns
-    (V, 3) template points and (V,) distances to the raw surface (model units).
+    (canonical frame, mm; NaN rows for vertices without one, e.g. debris), interpolated
+    barycentrically over the closest triangle whose corners all have a truth. Returns (V, 3)
+    template points and (V,) distances to that surface (model units).
     """
     import open3d as o3d
 
@@ -111,6 +112,9 @@ def template_of(
         raise ValueError("template_points must have one row per raw vertex")
     if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
         raise ValueError(f"raw_faces must be a non-empty (T, 3) array, got {faces.shape}")
+    faces = faces[np.isfinite(template_points).all(axis=1)[faces].all(axis=1)]
+    if len(faces) == 0:
+        raise ValueError("no raw triangle has template points on all three corners")
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
         o3d.core.Tensor(raw_verts.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32))

@@ -15,6 +15,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
@@ -41,8 +42,12 @@ class FitConfig:
     restarts: int = 1
     #: Std of the start perturbation of restarts after the first (the first starts at the mean).
     restart_std: float = 0.01
-    #: Samples used to compare restarts (a fixed subset, same for every restart).
+    #: Samples used to compare restarts and starts (a fixed subset, same for every restart).
     eval_samples: int = 8192
+    #: Start: "mean" = the mean training codes; "hairstyle" = also try the mean codes with the
+    #: hairstyle parts (geo_h, col_h) replaced by each trained hairstyle's rows, and start from
+    #: the candidate with the lowest loss on the eval samples (one forward pass each).
+    init: Literal["mean", "hairstyle"] = "hairstyle"
     #: bf16 autocast for the network passes (CPU and CUDA), as in training.
     autocast: bool = True
     #: Seed of the sample draws and restart perturbations.
@@ -228,7 +233,15 @@ def fit_checkpoint(ckpt, samples: dict[str, np.ndarray], cfg: FitConfig, device:
             raise ValueError(f"samples lack {key!r}")
     train_cfg = from_mapping(TrainConfig, ckpt.config.get("train", {}))
     scale = 1.0 / min(cfg.samples_per_step, len(samples["points"]))
+    latent_scale = scale if train_cfg.latent_per_sample else 1.0
     z_geo, z_col = ckpt.mean_codes()
+    if cfg.init == "hairstyle":
+        starts = [(z_geo, z_col)] + hairstyle_starts(ckpt, z_geo, z_col)
+        losses = start_losses(
+            ckpt.model, samples, starts, cfg, train_cfg.loss, device, latent_scale
+        )
+        z_geo, z_col = starts[int(np.argmin(losses))]
+        log.info("start losses (mean, then trained hairstyles): %s", np.round(losses, 5).tolist())
     return fit_latents(
         ckpt.model,
         samples["points"],
@@ -239,8 +252,47 @@ def fit_checkpoint(ckpt, samples: dict[str, np.ndarray], cfg: FitConfig, device:
         cfg,
         train_cfg.loss,
         device=device,
-        latent_scale=scale if train_cfg.latent_per_sample else 1.0,
+        latent_scale=latent_scale,
     )
+
+
+def hairstyle_starts(ckpt, z_geo: torch.Tensor, z_col: torch.Tensor) -> list:
+    """The mean codes ``z_geo`` (D_geo,), ``z_col`` (D_col,) with their hairstyle parts set to
+    each hairstyle the model was trained on -> list of (z_geo, z_col)."""
+    from i3dmm.contract import color_hairstyle
+
+    trained = sorted({m["hairstyle"] for m in ckpt.index.meta.values()})
+    out = []
+    for hair in trained:
+        zg, zc = z_geo.clone(), z_col.clone()
+        geo_h = ckpt.latents.split_geo(zg)["geo_h"]
+        col_h = ckpt.latents.split_col(zc)["col_h"]
+        with torch.no_grad():
+            geo_h.copy_(ckpt.latents.geo_h.weight[ckpt.index.hairstyles.index(hair)])
+            row = ckpt.index.color_hairstyles.index(color_hairstyle(hair))
+            col_h.copy_(ckpt.latents.col_h.weight[row])
+        out.append((zg.detach(), zc.detach()))
+    return out
+
+
+def start_losses(model, samples, starts, cfg: FitConfig, weights, device, latent_scale):
+    """The fitting loss of each start ``(z_geo, z_col)`` on the fixed eval samples -> list."""
+    n = len(samples["points"])
+    gen = torch.Generator().manual_seed(cfg.seed)
+    idx = torch.randperm(n, generator=gen)[: cfg.eval_samples].numpy()
+    dev = torch.device(device)
+    x = torch.as_tensor(np.asarray(samples["points"], np.float32)[idx], device=dev)
+    s = torch.as_tensor(np.asarray(samples["sdf"], np.float32).reshape(-1)[idx], device=dev)
+    c = torch.as_tensor(np.asarray(samples["rgb"], np.float32)[idx], device=dev)
+    model = model.to(dev).eval()
+    out = []
+    with torch.no_grad():
+        for zg, zc in starts:
+            loss, _ = _loss(
+                model, weights, x, s, c, zg.to(dev), zc.to(dev), cfg.autocast, dev, latent_scale
+            )
+            out.append(float(loss))
+    return out
 
 
 def latents_record(scan: str, result: FitResult, cfg: FitConfig) -> dict:

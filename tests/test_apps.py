@@ -91,8 +91,9 @@ def test_identity_transfer_has_zero_error_with_a_model():
     verts = sphere_points(400)
     raw = trimesh.creation.icosphere(subdivisions=2, radius=0.5)  # coarser than the fit
     template = raw.vertices * 200.0 + 3.0  # any injective truth, mm
+    template[:3] = np.nan  # vertices without truth (debris) are left out
     tmpl, dist = cr.template_of(verts, raw.vertices, raw.faces, template)
-    assert dist.max() < 0.05
+    assert np.isfinite(tmpl).all() and dist.max() < 0.1
     frame = cr.FitFrame(verts, cr.to_reference(model, zg, verts), tmpl, np.ones(400, bool), 100.0)
     e = cr.correspondence_errors(frame, frame)
     assert len(e) == 400 and np.max(e) < 1e-9
@@ -612,3 +613,12 @@ def test_as_paths():
     assert as_paths("a/b.ply") == ["a/b.ply"]
     assert as_paths(["x", Path("y")]) == ["x", "y"]
     assert as_paths([]) == []
+
+
+def test_default_pairs_prefer_another_subject():
+    from i3dmm.apps import default_pairs
+
+    assert default_pairs(["a"]) == []
+    assert default_pairs(["a", "b", "c"]) == [("a", "b"), ("b", "a")]
+    subjects = {"a": "s1", "b": "s1", "c": "s2"}
+    assert default_pairs(["a", "b", "c"], subjects) == [("a", "c"), ("c", "a")]

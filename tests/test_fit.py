@@ -85,7 +85,7 @@ def test_fit_checkpoint_starts_at_the_mean_codes_with_the_trained_weights():
         config={"train": {"loss": {"color": 0.5}}},
         mean_codes=lambda: (torch.zeros(6), torch.zeros(4)),
     )
-    cfg = FitConfig(iterations=3, samples_per_step=100, autocast=False)
+    cfg = FitConfig(iterations=3, samples_per_step=100, autocast=False, init="mean")
     res = fit_checkpoint(ckpt, {"points": x, "sdf": s, "rgb": c}, cfg)
     assert len(res.history) == 3
     # the colour weight of the checkpoint is used: total = sdf + 0.5 colour + small terms
@@ -95,3 +95,44 @@ def test_fit_checkpoint_starts_at_the_mean_codes_with_the_trained_weights():
     assert rec["scan"] == "s1" and rec["z_geo"].shape == (6,) and rec["config"]["iterations"] == 3
     with pytest.raises(ValueError, match="rgb"):
         fit_checkpoint(ckpt, {"points": x, "sdf": s}, cfg)
+
+
+def test_hairstyle_start_picks_the_trained_hairstyle_that_explains_the_scan():
+    import pandas as pd
+
+    from i3dmm.fit import hairstyle_starts, start_losses
+    from i3dmm.model import LatentTables
+    from i3dmm.train import Checkpoint, LatentIndex
+
+    sheet = pd.DataFrame(
+        {
+            "scan": ["a", "b"],
+            "subject": ["s1", "s2"],
+            "expression": ["neutral", "neutral"],
+            "hairstyle": ["short", "long"],
+            "split": ["train", "train"],
+        }
+    )
+    index = LatentIndex.from_sheet(sheet)
+    latents = LatentTables(2, 1, 4, 3, TINY, seed=0)
+    with torch.no_grad():
+        latents.geo_h.weight.copy_(torch.tensor([[1.0, 0], [-1.0, 0], [0, 1.0], [0, -1.0]]))
+    model = I3DMM(TINY, seed=0)
+    ckpt = Checkpoint(model, latents, index, {}, torch.zeros(2, 2, 3), [], 0)
+    z_geo, z_col = ckpt.mean_codes()
+    starts = hairstyle_starts(ckpt, z_geo, z_col)  # trained hairstyles, sorted: long, short
+    assert len(starts) == 2
+    torch.testing.assert_close(starts[0][0][-2:], torch.tensor([-1.0, 0.0]))  # long's geo_h row
+    torch.testing.assert_close(starts[0][0][:-2], z_geo[:-2])  # identity/expression untouched
+    x, s, c = samples_of(model, starts[0][0], starts[0][1], n=400)  # a "long-haired" scan
+    cfg = FitConfig(autocast=False, eval_samples=400)
+    losses = start_losses(
+        model,
+        {"points": x, "sdf": s, "rgb": c},
+        [(z_geo, z_col)] + starts,
+        cfg,
+        LossWeights(deform=0.0, latent=0.0),
+        "cpu",
+        1.0,
+    )
+    assert int(np.argmin(losses)) == 1 and losses[1] == pytest.approx(0.0, abs=1e-6)

@@ -191,7 +191,9 @@ def apps_pairs():
     from i3dmm.apps import default_pairs
 
     pairs = [tuple(p) for p in apps_config().texture_pairs]
-    return pairs or default_pairs(TEST_SCANS)
+    return pairs or default_pairs(
+        TEST_SCANS, dict(zip(SHEET["scan"], SHEET["subject"]))
+    )
 
 
 def apps_truth(name):
