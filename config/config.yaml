@@ -165,15 +165,18 @@ fit:
   iterations: 80
   samples_per_step: 2048
   # Learning rate, multiplied once by lr_decay at lr_decay_at of the iterations (official:
-  # 5e-3, x0.1 at one half).
-  lr: 5.0e-3
+  # 5e-3 for 800 iterations, x0.1 at one half; 10x fewer iterations here, so 10x the rate).
+  lr: 5.0e-2
   lr_decay: 0.1
   lr_decay_at: 0.5
   # Fits from perturbed starts (the first at the mean training codes); the best is kept.
   restarts: 1
   restart_std: 0.01
-  # Fixed subset of samples on which restarts are compared.
+  # Fixed subset of samples on which restarts and starts are compared.
   eval_samples: 8192
+  # Start: "mean" training codes, or "hairstyle": the mean codes with each trained hairstyle's
+  # geo_h/col_h rows tried too (one forward pass each), the lowest loss kept.
+  init: hairstyle
   # bf16 autocast for the network passes, as in training.
   autocast: true
   seed: 0
@@ -247,3 +250,10 @@ apps:
     epsilon: 0.0005
     step_scale: 0.9
     gamma: 0.65
+
+# Ablation study (issue 8, `snakemake ablations`): each variant overrides one switch of the
+# sections above; everything else is shared with the full model.
+ablations:
+  uniform_sampling: {sampling: {landmark_ratio: 0.0}}  # no landmark-based sampling
+  no_landmark_loss: {train: {loss: {landmark: 0.0}}}  # no pairwise landmark supervision
+  sequential: {train: {schedule: sequential}}  # geometry first, then ColorNet alone

@@ -160,8 +160,10 @@ fit:
   # Fits from perturbed starts (the first at the mean training codes); the best is kept.
   restarts: 1
   restart_std: 0.01
-  # Fixed subset of samples on which restarts are compared.
+  # Fixed subset of samples on which restarts and starts are compared.
   eval_samples: 8192
+  # Start: "mean" training codes (paper), or "hairstyle": also try each trained hairstyle.
+  init: mean
   # bf16 autocast for the network passes, as in training.
   autocast: true
   seed: 0
@@ -220,3 +222,9 @@ apps:
     max_steps: 128
     epsilon: 0.0002
     gamma: 0.65
+
+# Ablation study (`snakemake ablations`): each variant overrides one switch.
+ablations:
+  uniform_sampling: {sampling: {landmark_ratio: 0.0}}
+  no_landmark_loss: {train: {loss: {landmark: 0.0}}}
+  sequential: {train: {schedule: sequential}}

@@ -33,8 +33,9 @@ class FitConfig:
     iterations: int = 80
     #: Samples drawn per iteration (official code: 16384).
     samples_per_step: int = 2048
-    #: Initial learning rate (official code: 5e-3) ...
-    lr: float = 5e-3
+    #: Initial learning rate (official code: 5e-3 for 800 iterations; the demo's 10x fewer
+    #: iterations take a 10x larger rate, so the codes can travel as far) ...
+    lr: float = 5e-2
     #: ... multiplied by lr_decay once at lr_decay_at * iterations (official: 0.1 at 0.5).
     lr_decay: float = 0.1
     lr_decay_at: float = 0.5

@@ -246,3 +246,49 @@ def apps_targets():
     if apps_completion_enabled():
         targets += [f"results/apps/completion/{s}.png" for s in apps_completion_scans()]
     return targets
+
+
+# -- ablations --
+ABLATION_VARIANTS = list(config.get("ablations") or {})
+
+
+def ablation_regex():
+    return "|".join(re.escape(v) for v in ABLATION_VARIANTS) or "(?!)"
+
+
+def ablation_section(variant, section):
+    """One config section with the variant's one switch applied."""
+    from i3dmm.ablation import variant_section
+
+    return variant_section(config, config.get("ablations") or {}, variant, section)
+
+
+def ablation_train_samples(variant):
+    """The variant's own training samples if it changes the sampling, else the shared ones."""
+    if ablation_section(variant, "sampling") != stage_config("sampling"):
+        return [f"results/ablations/{variant}/samples/{s}.npz" for s in TRAIN_SCANS]
+    return [f"results/samples/{s}.npz" for s in TRAIN_SCANS]
+
+
+def ablation_metric_files():
+    full = [f"results/metrics/{s}/i3dmm.csv" for s in TEST_SCANS]
+    return full + [
+        f"results/ablations/{v}/metrics/{s}/i3dmm.csv"
+        for v in ABLATION_VARIANTS
+        for s in TEST_SCANS
+    ]
+
+
+def ablation_meshes():
+    full = [f"results/fits/{s}/mesh.ply" for s in TEST_SCANS]
+    return full + [
+        f"results/ablations/{v}/fits/{s}/mesh.ply"
+        for v in ABLATION_VARIANTS
+        for s in TEST_SCANS
+    ]
+
+
+def ablation_targets():
+    if not TEST_SCANS or not TRAIN_SCANS or not ABLATION_VARIANTS:
+        return []
+    return ["results/tables/ablation.csv", "results/tables/ablation.md"]

@@ -178,12 +178,13 @@ properties:
     properties:
       iterations: {type: integer, minimum: 1, default: 80, description: Adam iterations per restart.}
       samples_per_step: {type: integer, minimum: 1, default: 2048, description: Samples per iteration.}
-      lr: {type: number, exclusiveMinimum: 0, default: 0.005, description: Initial learning rate.}
+      lr: {type: number, exclusiveMinimum: 0, default: 0.05, description: Initial learning rate.}
       lr_decay: {type: number, default: 0.1, description: Factor applied once at lr_decay_at.}
       lr_decay_at: {type: number, minimum: 0, maximum: 1, default: 0.5, description: Fraction of the iterations.}
       restarts: {type: integer, minimum: 1, default: 1, description: Fits from perturbed starts; best kept.}
       restart_std: {type: number, minimum: 0, default: 0.01, description: Std of the start perturbation.}
-      eval_samples: {type: integer, minimum: 1, default: 8192, description: Samples comparing restarts.}
+      eval_samples: {type: integer, minimum: 1, default: 8192, description: Samples comparing restarts and starts.}
+      init: {type: string, enum: [mean, hairstyle], default: hairstyle, description: Start at the mean codes or the best trained hairstyle.}
       autocast: {type: boolean, default: true, description: bf16 autocast of the network passes.}
       seed: {type: integer, default: 0, description: Seed of sample draws and perturbations.}
   extract:
@@ -242,4 +243,12 @@ properties:
       region: {enum: [face, head], description: Correspondence evaluation region.}
       image_size: {type: integer, minimum: 8, description: Figure tile size (pixels).}
       trace: {type: object, description: Sphere tracing and shading (i3dmm.spheretrace.TraceConfig).}
+  ablations:
+    type: object
+    default: {}
+    description: >
+      Ablation variants (`snakemake ablations`): name -> overrides of other sections, e.g.
+      {sampling: {landmark_ratio: 0.0}}; each should change exactly one switch.
+    additionalProperties:
+      type: object
 required: [scans]

@@ -1,0 +1,131 @@
+# Ablation study (supplementary): three variants of the full model, each changing one config
+# switch (config section `ablations`), trained next to results/model and fitted to the same
+# test scans. Preprocessing and samples are shared; only uniform_sampling adds its own
+# training samples. `snakemake ablations` builds results/tables/ablation.{csv,md,png}.
+# Target and input functions live in common.smk ("-- ablations --").
+
+
+use rule sample as sample_ablation with:
+    output:
+        "results/ablations/{variant}/samples/{scan}.npz",
+    log:
+        "logs/ablations/{variant}/sample/{scan}.log",
+    benchmark:
+        "benchmarks/ablations/{variant}/sample/{scan}.tsv"
+    wildcard_constraints:
+        variant="uniform_sampling",
+    params:
+        cfg=lambda wc: ablation_section(wc.variant, "sampling"),
+
+
+use rule train as train_ablation with:
+    input:
+        samples=lambda wc: ablation_train_samples(wc.variant),
+        code=lib("model", "losses", "train", "io", "config"),
+    output:
+        model="results/ablations/{variant}/model/model.pt",
+        index="results/ablations/{variant}/model/index.json",
+        losses="results/ablations/{variant}/model/losses.csv",
+        plot="results/ablations/{variant}/model/loss.png",
+    log:
+        "logs/ablations/{variant}/train.log",
+    benchmark:
+        "benchmarks/ablations/{variant}/train.tsv"
+    wildcard_constraints:
+        variant=ablation_regex(),
+    params:
+        scans=train_scan_table(),
+        model=stage_config("model"),
+        train=lambda wc: ablation_section(wc.variant, "train"),
+        resume=lambda wc: f"results/ablations/{wc.variant}/model/resume/last.pt",
+
+
+use rule fit as fit_ablation with:
+    input:
+        samples="results/samples/{scan}.npz",
+        model="results/ablations/{variant}/model/model.pt",
+        code=lib("fit", "losses", "model", "train", "io"),
+    output:
+        latents="results/ablations/{variant}/fits/{scan}/latents.pt",
+        losses="results/ablations/{variant}/fits/{scan}/losses.csv",
+    log:
+        "logs/ablations/{variant}/fit/{scan}.log",
+    benchmark:
+        "benchmarks/ablations/{variant}/fit/{scan}.tsv"
+    wildcard_constraints:
+        scan=test_scan_regex(),
+        variant=ablation_regex(),
+
+
+use rule extract_fit as extract_ablation with:
+    input:
+        latents="results/ablations/{variant}/fits/{scan}/latents.pt",
+        model="results/ablations/{variant}/model/model.pt",
+        transform="results/preprocessed/{scan}/transform.json",
+        code=lib("extract", "model", "train", "io"),
+    output:
+        mesh="results/ablations/{variant}/fits/{scan}/mesh.ply",
+        scan_mesh="results/ablations/{variant}/fits/{scan}/mesh_scan_mm.ply",
+    log:
+        "logs/ablations/{variant}/extract/{scan}.log",
+    benchmark:
+        "benchmarks/ablations/{variant}/extract/{scan}.tsv"
+    wildcard_constraints:
+        scan=test_scan_regex(),
+        variant=ablation_regex(),
+
+
+use rule metrics as metrics_ablation with:
+    input:
+        head="results/preprocessed/{scan}/head.ply",
+        landmarks="results/preprocessed/{scan}/landmarks.json",
+        transform="results/preprocessed/{scan}/transform.json",
+        pred="results/ablations/{variant}/fits/{scan}/mesh.ply",
+        code=lib("metrics", "baselines", "tables", "io"),
+    output:
+        "results/ablations/{variant}/metrics/{scan}/{method}.csv",
+    log:
+        "logs/ablations/{variant}/metrics/{scan}/{method}.log",
+    benchmark:
+        "benchmarks/ablations/{variant}/metrics/{scan}/{method}.tsv"
+    wildcard_constraints:
+        scan=test_scan_regex(),
+        variant=ablation_regex(),
+        method="i3dmm",
+
+
+rule ablation_table:
+    """results/tables/ablation.{csv,md,png}: face-region means per variant, and renders."""
+    input:
+        metrics=ablation_metric_files(),
+        heads=expand("results/preprocessed/{scan}/head.ply", scan=TEST_SCANS),
+        meshes=ablation_meshes(),
+        code=lib("ablation", "tables", "render", "io"),
+    output:
+        csv=report(
+            "results/tables/ablation.csv",
+            caption="../report/ablation.rst",
+            category="Ablation",
+        ),
+        md="results/tables/ablation.md",
+        png=report(
+            "results/tables/ablation.png",
+            caption="../report/ablation.rst",
+            category="Ablation",
+        ),
+    log:
+        "logs/tables/ablation.log",
+    conda:
+        CONDA_ENV
+    params:
+        variants=["i3dmm", *ABLATION_VARIANTS],
+        scans=TEST_SCANS,
+        size=192,
+    script:
+        "../scripts/ablation_table.py"
+
+
+rule ablations:
+    """Train, fit and tabulate every ablation variant next to the full model."""
+    input:
+        ablation_targets(),
