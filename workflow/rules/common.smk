@@ -119,12 +119,12 @@ def fit_targets():
 
 # -- evaluate --
 def eval_methods():
-    """Methods in the reconstruction table: the fit and the baselines (PCA needs the truth)."""
+    """Methods in the reconstruction table: the fit and the baselines. The PCA baseline needs
+    the generator's truth (template correspondences): it is left out for scans without it.
+    """
     methods = ["i3dmm", "mean", "nearest"]
-    if (
-        stage_config("evaluate").get("truth", "results/synth/truth")
-        and len(TRAIN_SCANS) >= 2
-    ):
+    truth = stage_config("evaluate").get("truth", "results/synth/truth")
+    if truth and len(TRAIN_SCANS) >= 2 and os.path.exists(pca_truth("template.json")):
         methods.append("pca")
     return methods
 
