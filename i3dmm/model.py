@@ -156,7 +156,8 @@ def linear_relu(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tens
 
     On CPU (fp32/bf16) one fused oneDNN call; elsewhere ``F.relu(F.linear(...))``.
     """
-    if x.device.type != "cpu" or x.dtype not in (torch.float32, torch.bfloat16):
+    fused = x.device.type == "cpu" and torch.backends.mkldnn.is_available()
+    if not fused or x.dtype not in (torch.float32, torch.bfloat16):
         return F.relu(F.linear(x, w, b))
     shape = x.shape
     with torch.autocast("cpu", enabled=False):

@@ -1,11 +1,6 @@
 """The preprocessing rules by subprocess: dry run, end-to-end run, incremental re-runs,
 bad input with --keep-going."""
 
-import os
-import re
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +8,8 @@ import pandas as pd
 import pytest
 import trimesh
 from preprocess_shapes import HEAD_FACE, write_scan
+from workflow_utils import copy_project, snakemake
+from workflow_utils import planned_jobs as _planned_jobs
 
 from i3dmm import io
 from i3dmm.align import apply, procrustes
@@ -22,17 +19,8 @@ TARGETS = ["results/qa/preprocess.tsv", "results/qa/preprocess_grid.png"]
 
 
 def make_project(tmp: Path, scans):
-    """A working directory with config/config.yaml and a sheet of synthetic scans.
-
-    The workflow and the library are copied too, so that edits of the checkout while the test
-    runs (the rules list library files as inputs) cannot change the planned jobs.
-    """
-    ignore = shutil.ignore_patterns("__pycache__", ".snakemake")
-    for name in ("config", "workflow", "i3dmm"):
-        shutil.copytree(ROOT / name, tmp / name, ignore=ignore)
-    cfg = (tmp / "config" / "config.yaml").read_text()
-    cfg = re.sub(r"(?m)^scans: .*$", "scans: data/scans.tsv", cfg)
-    (tmp / "config" / "config.yaml").write_text(cfg)
+    """A copied project whose sheet data/scans.tsv holds synthetic test-shape scans."""
+    copy_project(tmp, "data/scans.tsv")
     rows = [write_scan(tmp / "data", **s)[0] for s in scans]
     io.write_sheet(tmp / "data" / "scans.tsv", pd.DataFrame(rows))
     return rows
@@ -43,26 +31,8 @@ def add_rows(tmp: Path, rows):
     io.write_sheet(tmp / "data" / "scans.tsv", pd.concat([sheet, pd.DataFrame(rows)]))
 
 
-def snakemake(tmp: Path, *args, check=True):
-    snakefile = tmp / "workflow" / "Snakefile"
-    cmd = [sys.executable, "-m", "snakemake", "-s", str(snakefile), "-d", str(tmp)]
-    cmd += ["--cores", "2", *args]
-    env = dict(os.environ, PYTHONPATH=str(tmp))
-    out = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp, env=env)
-    if check and out.returncode != 0:
-        raise AssertionError(out.stdout + out.stderr)
-    return out
-
-
 def planned_jobs(tmp: Path, *targets) -> dict[str, int]:
-    """Rule -> job count of a dry run (empty when there is nothing to do)."""
-    out = snakemake(tmp, "-n", *(targets or TARGETS))
-    jobs = {}
-    for line in (out.stdout + out.stderr).splitlines():
-        m = re.match(r"^\s*(\w+)\s+(\d+)\s*$", line)
-        if m and m.group(1) not in ("total", "job", "count"):
-            jobs[m.group(1)] = int(m.group(2))
-    return jobs
+    return _planned_jobs(tmp, *(targets or TARGETS))
 
 
 BASE = [

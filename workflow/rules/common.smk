@@ -64,7 +64,8 @@ CONDA_ENV = "../../environment.yml"
 
 # -- synth --
 def synth_targets():
-    return ["results/qa/contact_sheet.png"] if ALL_SCANS else []
+    """The contact sheet; before the sheet exists, the sheet itself (the demo's `synth`)."""
+    return ["results/qa/contact_sheet.png"] if ALL_SCANS else [config["scans"]]
 
 
 # -- preprocess --

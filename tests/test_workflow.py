@@ -1,0 +1,71 @@
+"""The whole workflow by subprocess: lint, dry runs, a tiny end-to-end run, nothing left to do."""
+
+import shutil
+
+import pandas as pd
+import pytest
+from workflow_utils import ROOT, copy_project, planned_jobs, snakemake
+
+from i3dmm import io
+
+
+def test_lint_is_clean(tmp_path):
+    copy_project(tmp_path)
+    out = snakemake(tmp_path, "--lint")
+    assert "Congratulations, your workflow is in a good condition!" in out.stdout + out.stderr
+
+
+def test_demo_before_synth_plans_only_the_generator(tmp_path):
+    copy_project(tmp_path)
+    assert planned_jobs(tmp_path, "synth") == {"synth": 1}
+    # no sheet yet: the default target is the sheet, which the generator writes
+    assert planned_jobs(tmp_path) == {"synth": 1, "all": 1}
+
+
+def test_bad_config_is_rejected(tmp_path):
+    copy_project(tmp_path)
+    out = snakemake(tmp_path, "-n", "--config", "scans=3", check=False)
+    assert out.returncode != 0 and "scans" in out.stdout + out.stderr
+
+
+@pytest.mark.slow
+def test_tiny_end_to_end_run_then_nothing_to_do(tmp_path):
+    copy_project(tmp_path)
+    tiny = ["--configfile", str(tmp_path / "config" / "config.yaml"), str(ROOT / "tests/tiny.yaml")]
+    snakemake(tmp_path, *tiny, "synth")
+    sheet = io.read_sheet(tmp_path / "results/synth/scans.tsv")
+    assert sorted(sheet["split"]) == ["test", "train", "train", "train", "train"]
+    plan = planned_jobs(tmp_path, *tiny)
+    assert plan["train"] == 1 and plan["align"] == 1 and plan["sample"] == 5
+    snakemake(tmp_path, *tiny)
+    for path in [
+        "results/qa/contact_sheet.png",
+        "results/qa/preprocess_grid.png",
+        "results/model/model.pt",
+        "results/model/loss.png",
+        "results/tables/reconstruction.csv",
+        "results/tables/reconstruction.md",
+    ]:
+        assert (tmp_path / path).stat().st_size > 0, path
+    table = pd.read_csv(tmp_path / "results/tables/reconstruction.csv")
+    assert set(table["method"]) >= {"i3dmm", "mean", "nearest"}
+    assert table["chamfer_mm"].notna().all() and (table["chamfer_mm"] > 0).all()
+    # a second run finds nothing to do
+    assert planned_jobs(tmp_path, *tiny) == {}
+    # a new test scan schedules only its own jobs (and the aggregations), never training
+    test_row = sheet[sheet["split"] == "test"].iloc[0]
+    new = test_row.copy()
+    new["scan"] = test_row["scan"] + "_copy"
+    for col in ("mesh", "landmarks"):
+        src = tmp_path / "results/synth" / test_row[col]
+        dst = src.parent.parent / new["scan"] / src.name
+        shutil.copytree(src.parent, dst.parent, dirs_exist_ok=True)
+    raw = pd.read_csv(tmp_path / "results/synth/scans.tsv", sep="\t", dtype=str)
+    row = raw[raw["scan"] == test_row["scan"]].iloc[0].copy()
+    row["scan"] = new["scan"]
+    row["mesh"] = row["mesh"].replace(test_row["scan"], new["scan"])
+    row["landmarks"] = row["landmarks"].replace(test_row["scan"], new["scan"])
+    io.write_sheet(tmp_path / "results/synth/scans.tsv", pd.concat([raw, row.to_frame().T]))
+    plan = planned_jobs(tmp_path, *tiny)
+    assert "train" not in plan and "align" not in plan
+    assert plan["fit"] == 1 and plan["sample"] == 1 and plan["lift_landmarks"] == 1
