@@ -15,6 +15,7 @@ bf16 autocast (CPU and CUDA) with fp32 master weights; ``precision: fp32`` turns
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -104,6 +105,10 @@ class TrainConfig:
     processes: int = 1
     #: Loss weights and SDF clamp.
     loss: LossWeights = field(default_factory=LossWeights)
+    #: "joint" (the paper): everything trains together. "sequential" (the supplementary's
+    #: ablation): ``epochs`` epochs of RefNet + DeformNet + geometry codes without the colour
+    #: loss, then ``epochs`` epochs of ColorNet + colour codes alone with the geometry frozen.
+    schedule: Literal["joint", "sequential"] = "joint"
 
     def check(self) -> None:
         positive = (
@@ -466,6 +471,33 @@ def latent_scale(cfg: TrainConfig, epoch: int) -> float:
     return ramp / (cfg.samples_per_scan if cfg.latent_per_sample else 1.0)
 
 
+def total_epochs(cfg: TrainConfig) -> int:
+    """Epochs of the whole run: ``epochs``, twice that for the sequential schedule."""
+    return cfg.epochs * (2 if cfg.schedule == "sequential" else 1)
+
+
+def epoch_phase(cfg: TrainConfig, epoch: int) -> tuple[str, int, LossWeights]:
+    """(phase, epoch within the phase, loss weights) of ``epoch`` under ``cfg.schedule``.
+
+    Phases: "joint"; or "geometry" (no colour loss) then "color" (colour loss only).
+    """
+    if cfg.schedule == "joint":
+        return "joint", epoch, cfg.loss
+    if epoch < cfg.epochs:
+        return "geometry", epoch, dataclasses.replace(cfg.loss, color=0.0)
+    w = dataclasses.replace(cfg.loss, sdf=0.0, deform=0.0, landmark=0.0)
+    return "color", epoch - cfg.epochs, w
+
+
+def freeze_geometry_(module: TrainModule, frozen: bool) -> None:
+    """(Un)freeze RefNet, DeformNet, the geometry codes and the ear points (in place)."""
+    geo = [module.model.ref_net, module.model.deform_net]
+    geo += [getattr(module.latents, n) for n in ("geo_id", "geo_ex", "geo_h")]
+    for part in geo:
+        part.requires_grad_(not frozen)
+    module.ear_points.requires_grad_(not frozen)
+
+
 def initial_ear_points(landmarks: torch.Tensor) -> torch.Tensor:
     """(n, 16, 3) landmarks with NaN rows -> (n, 2, 3) start of the learnable ear points: the
     mean of each ear's annotated landmarks over all scans where it is visible (0 if none)."""
@@ -704,9 +736,10 @@ def load_checkpoint(path: str | os.PathLike, device: torch.device | str = "cpu")
 
 def losses_table(history: list[dict], pretrain: list[float]) -> pd.DataFrame:
     """losses.csv: one row per pretraining step (phase ``pretrain``, sdf only) and one per
-    joint-training epoch (phase ``joint``: all terms, learning rate, seconds)."""
+    training epoch (phase ``joint``, or ``geometry``/``color`` for the sequential schedule: all
+    terms, learning rate, seconds)."""
     rows = [{"phase": "pretrain", "epoch": i, "sdf": v, "total": v} for i, v in enumerate(pretrain)]
-    rows += [dict(phase="joint", **h) for h in history]
+    rows += [{"phase": "joint", **h} for h in history]  # sequential rows carry their phase
     cols = ["phase", "epoch", *LOSS_TERMS, "lr_net", "seconds"]
     return pd.DataFrame(rows, columns=cols)
 
@@ -787,6 +820,8 @@ def run_training(
     data = load_training_data(index, sample_paths)
     n = len(index.scans)
     k = min(cfg.scans_per_batch, n)
+    if cfg.schedule == "sequential" and dist_info.enabled:
+        raise ValueError("train.schedule 'sequential' runs in one process (train.processes: 1)")
     if k % dist_info.world:
         raise ValueError(
             f"train.scans_per_batch ({k} used) must be divisible by the {dist_info.world} processes"
@@ -854,19 +889,22 @@ def run_training(
     )
 
     per_rank = k // dist_info.world
+    epochs = total_epochs(cfg)
     bar = tqdm(
-        range(start_epoch, cfg.epochs),
+        range(start_epoch, epochs),
         desc="train",
         disable=not (progress and rank0),
         initial=start_epoch,
-        total=cfg.epochs,
+        total=epochs,
     )
     for epoch in bar:
         t0 = time.perf_counter()
-        lrs = learning_rates(cfg, epoch)
+        phase, phase_epoch, weights = epoch_phase(cfg, epoch)
+        freeze_geometry_(module, phase == "color")
+        lrs = learning_rates(cfg, phase_epoch)
         for group in optimizer.param_groups:
             group["lr"] = lrs[group["name"]]
-        scale = latent_scale(cfg, epoch)
+        scale = latent_scale(cfg, phase_epoch)
         sums = torch.zeros(len(LOSS_TERMS), dtype=torch.float64)
         batches = epoch_batches(n, k, cfg.seed, epoch)
         for b, rows in enumerate(batches):
@@ -877,7 +915,7 @@ def run_training(
             )
             ids = index.ids([index.scans[r] for r in mine], device)
             terms = train_step(
-                ddp, optimizer, batch, ids, cfg.loss, scale, amp, gather, cfg.code_bound
+                ddp, optimizer, batch, ids, weights, scale, amp, gather, cfg.code_bound
             )
             vec = torch.stack(
                 [terms.get(t, torch.zeros((), device=device)).float() for t in LOSS_TERMS]
@@ -885,6 +923,7 @@ def run_training(
             sums += _mean_over_ranks(vec, dist_info).double().cpu()
         means = (sums / len(batches)).tolist()
         row = {
+            **({"phase": phase} if cfg.schedule == "sequential" else {}),
             "epoch": epoch,
             **dict(zip(LOSS_TERMS, means, strict=True)),
             "lr_net": lrs["net"],
@@ -893,7 +932,7 @@ def run_training(
         history.append(row)
         bar.set_postfix(sdf=f"{row['sdf']:.4g}", total=f"{row['total']:.4g}")
         done = epoch + 1
-        if rank0 and (done % cfg.checkpoint_every == 0 or done == cfg.epochs):
+        if rank0 and (done % cfg.checkpoint_every == 0 or done == epochs):
             log.info("epoch %d: %s", epoch, {t: f"{row[t]:.4g}" for t in LOSS_TERMS})
             ck = _checkpoint(
                 module, optimizer, done, config, index, history, pretrain, pretrain_scan
@@ -905,9 +944,7 @@ def run_training(
 
     diff = _max_weight_difference(module, dist_info)
     if rank0:
-        ck = _checkpoint(
-            module, optimizer, cfg.epochs, config, index, history, pretrain, pretrain_scan
-        )
+        ck = _checkpoint(module, optimizer, epochs, config, index, history, pretrain, pretrain_scan)
         ck["ddp_max_weight_diff"] = diff
         ck["processes"] = dist_info.world
         write_outputs(out_dir, ck)

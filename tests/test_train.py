@@ -299,3 +299,25 @@ def test_sheet_without_training_scans_is_rejected(spheres):
 
 
 _ = Path  # keep import for type hints in helpers
+
+
+def test_sequential_schedule_trains_geometry_then_colour_alone(spheres):
+    sheet, paths, tmp = spheres
+    seen = {}
+
+    def snapshot(epoch, row):
+        if epoch == 1:  # end of the geometry phase (its checkpoint was just written)
+            seen["mid"] = load_checkpoint(tmp / "s/resume.pt").model
+
+    cfg = _cfg(epochs=2, checkpoint_every=2, schedule="sequential")
+    result = run_training(TINY, cfg, sheet, paths, tmp / "s", tmp / "s/resume.pt", "cpu", False,
+                          on_epoch_end=snapshot)  # fmt: skip
+    assert [h["phase"] for h in result.history] == ["geometry"] * 2 + ["color"] * 2
+    mid, end = seen["mid"], load_checkpoint(tmp / "s/model.pt").model
+    for name in ("ref_net", "deform_net"):  # frozen in the colour phase
+        pairs = zip(getattr(mid, name).parameters(), getattr(end, name).parameters(), strict=True)
+        assert all(torch.equal(a, b) for a, b in pairs), name
+    pairs = zip(mid.color_net.parameters(), end.color_net.parameters(), strict=True)
+    assert not all(torch.equal(a, b) for a, b in pairs)  # ColorNet trains in the colour phase
+    table = pd.read_csv(tmp / "s/losses.csv")
+    assert set(table["phase"]) == {"pretrain", "geometry", "color"}

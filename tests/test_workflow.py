@@ -32,7 +32,7 @@ def test_bad_config_is_rejected(tmp_path):
 def test_tiny_end_to_end_run_then_nothing_to_do(tmp_path):
     copy_project(tmp_path)
     tiny = ["--configfile", str(tmp_path / "config" / "config.yaml"), str(ROOT / "tests/tiny.yaml")]
-    snakemake(tmp_path, *tiny, "synth")
+    snakemake(tmp_path, "synth", *tiny)
     sheet = io.read_sheet(tmp_path / "results/synth/scans.tsv")
     assert sorted(sheet["split"]) == ["test", "train", "train", "train", "train"]
     plan = planned_jobs(tmp_path, *tiny)
