@@ -60,6 +60,9 @@ def test_tiny_end_to_end_run_then_nothing_to_do(tmp_path):
         src = tmp_path / "results/synth" / test_row[col]
         dst = src.parent.parent / new["scan"] / src.name
         shutil.copytree(src.parent, dst.parent, dirs_exist_ok=True)
+    truth = tmp_path / "results/synth/truth"
+    for suffix in (".json", ".npz"):  # the generator's truth, for the correspondence scores
+        shutil.copy(truth / f"{test_row['scan']}{suffix}", truth / f"{new['scan']}{suffix}")
     raw = pd.read_csv(tmp_path / "results/synth/scans.tsv", sep="\t", dtype=str)
     row = raw[raw["scan"] == test_row["scan"]].iloc[0].copy()
     row["scan"] = new["scan"]

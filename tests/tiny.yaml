@@ -27,14 +27,14 @@ model:
   col_id_dim: 8
   col_h_dim: 8
 train:
-  epochs: 4
+  epochs: 60
   samples_per_scan: 512
-  pretrain_steps: 4
-  pretrain_samples: 1024
-  checkpoint_every: 2
-  lr_interval: 2
+  pretrain_steps: 200
+  pretrain_samples: 4096
+  checkpoint_every: 20
+  lr_interval: 40
 fit:
-  iterations: 4
+  iterations: 10
   samples_per_step: 512
   eval_samples: 512
 extract:
