@@ -11,9 +11,8 @@ from i3dmm.tables import comparison_image
 log = setup_logging(snakemake.log[0], "ablation")
 variants, scans = snakemake.params.variants, snakemake.params.scans
 paths = np.array(snakemake.input.metrics).reshape(len(variants), len(scans))
-tables = {
-    v: pd.concat([io.read_table(f) for f in files]) for v, files in zip(variants, paths, strict=True)
-}
+grouped = zip(variants, paths, strict=True)
+tables = {v: pd.concat([io.read_table(f) for f in files]) for v, files in grouped}
 table = ablation_table(tables)
 io.write_table(snakemake.output.csv, table)
 io.write_text(snakemake.output.md, ablation_markdown(table))
