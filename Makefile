@@ -24,9 +24,11 @@ $(VENV)/.installed: pyproject.toml
 install: sysdeps $(VENV)/.installed
 
 # Generate the synthetic raw scans (its own invocation, since the DAG is derived from the
-# sheet), then run the whole workflow on them.
+# sheet), align (its own invocation, so that scans whose transform did not move keep their
+# downstream results when training scans are added), then run the whole workflow.
 demo: install
 	$(SNAKE) synth
+	$(SNAKE) align_all
 	$(SNAKE)
 
 test: install
