@@ -7,7 +7,8 @@ import sys
 
 
 def setup_logging(path: str | None = None, name: str = "i3dmm") -> logging.Logger:
-    """Log INFO and up to ``path`` (if given) and stderr; capture warnings too."""
+    """Log INFO and up to ``path`` (if given) and stderr; capture warnings and log an uncaught
+    exception (with its traceback) before the process exits."""
     handlers: list[logging.Handler] = [logging.StreamHandler(sys.stderr)]
     if path:
         handlers.append(logging.FileHandler(path, mode="w"))
@@ -18,4 +19,11 @@ def setup_logging(path: str | None = None, name: str = "i3dmm") -> logging.Logge
         force=True,
     )
     logging.captureWarnings(True)
-    return logging.getLogger(name)
+    logger = logging.getLogger(name)
+
+    def log_uncaught(exc_type, exc, tb):
+        # the cause lands in the rule's log file too; Python still exits with status 1
+        logger.error("failed: %s", exc, exc_info=(exc_type, exc, tb))
+
+    sys.excepthook = log_uncaught
+    return logger

@@ -7,15 +7,11 @@ from i3dmm.preprocess import run_align
 
 log = setup_logging(snakemake.log[0], "align")
 cfg = from_mapping(AlignConfig, snakemake.params.cfg, prefix="preprocess.align.")
-try:
-    run_align(
-        list(snakemake.params.scans),
-        list(snakemake.input.landmarks),
-        list(snakemake.input.cropped),
-        cfg,
-        list(snakemake.output.records),
-        snakemake.output.summary,
-    )
-except Exception:  # the cause goes to the rule's log, then the job fails
-    log.exception("%s failed", snakemake.rule)
-    raise
+run_align(
+    list(snakemake.params.scans),
+    list(snakemake.input.landmarks),
+    list(snakemake.input.cropped),
+    cfg,
+    list(snakemake.output.records),
+    snakemake.output.summary,
+)

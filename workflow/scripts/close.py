@@ -7,17 +7,13 @@ from i3dmm.preprocess import run_close
 
 log = setup_logging(snakemake.log[0], "close")
 cfg = from_mapping(CloseConfig, snakemake.params.cfg, prefix="preprocess.close.")
-try:
-    run_close(
-        snakemake.wildcards.scan,
-        snakemake.input.cropped,
-        snakemake.input.landmarks,
-        snakemake.input.align,
-        cfg,
-        snakemake.output.head,
-        snakemake.output.transform,
-        snakemake.output.landmarks,
-    )
-except Exception:  # the cause goes to the rule's log, then the job fails
-    log.exception("%s failed", snakemake.rule)
-    raise
+run_close(
+    snakemake.wildcards.scan,
+    snakemake.input.cropped,
+    snakemake.input.landmarks,
+    snakemake.input.align,
+    cfg,
+    snakemake.output.head,
+    snakemake.output.transform,
+    snakemake.output.landmarks,
+)

@@ -7,14 +7,10 @@ from i3dmm.preprocess import run_crop
 
 log = setup_logging(snakemake.log[0], "crop")
 cfg = from_mapping(CropConfig, snakemake.params.cfg, prefix="preprocess.crop.")
-try:
-    run_crop(
-        snakemake.wildcards.scan,
-        snakemake.input.mesh,
-        snakemake.input.landmarks,
-        cfg,
-        snakemake.output[0],
-    )
-except Exception:  # the cause goes to the rule's log, then the job fails
-    log.exception("%s failed", snakemake.rule)
-    raise
+run_crop(
+    snakemake.wildcards.scan,
+    snakemake.input.mesh,
+    snakemake.input.landmarks,
+    cfg,
+    snakemake.output[0],
+)

@@ -7,14 +7,10 @@ from i3dmm.preprocess import run_lift
 
 log = setup_logging(snakemake.log[0], "lift_landmarks")
 cfg = from_mapping(LandmarkConfig, snakemake.params.cfg)
-try:
-    run_lift(
-        snakemake.wildcards.scan,
-        snakemake.input.mesh,
-        snakemake.input.landmarks,
-        cfg,
-        snakemake.output[0],
-    )
-except Exception:  # the cause goes to the rule's log, then the job fails
-    log.exception("%s failed", snakemake.rule)
-    raise
+run_lift(
+    snakemake.wildcards.scan,
+    snakemake.input.mesh,
+    snakemake.input.landmarks,
+    cfg,
+    snakemake.output[0],
+)

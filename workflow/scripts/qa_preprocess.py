@@ -4,19 +4,15 @@ from i3dmm.log import setup_logging
 from i3dmm.preprocess import run_qa
 
 log = setup_logging(snakemake.log[0], "qa_preprocess")
-try:
-    table = run_qa(
-        list(snakemake.params.scans),
-        list(snakemake.params.splits),
-        list(snakemake.input.heads),
-        list(snakemake.input.landmarks),
-        list(snakemake.input.renders),
-        snakemake.input.summary,
-        int(snakemake.params.cols),
-        snakemake.output.grid,
-        snakemake.output.table,
-    )
-except Exception:  # the cause goes to the rule's log, then the job fails
-    log.exception("%s failed", snakemake.rule)
-    raise
+table = run_qa(
+    list(snakemake.params.scans),
+    list(snakemake.params.splits),
+    list(snakemake.input.heads),
+    list(snakemake.input.landmarks),
+    list(snakemake.input.renders),
+    snakemake.input.summary,
+    int(snakemake.params.cols),
+    snakemake.output.grid,
+    snakemake.output.table,
+)
 log.info("QA: %d scans, %d watertight", len(table), int(table["watertight"].sum()))

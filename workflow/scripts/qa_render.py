@@ -4,14 +4,10 @@ from i3dmm.log import setup_logging
 from i3dmm.preprocess import run_qa_render
 
 log = setup_logging(snakemake.log[0], "qa_render")
-try:
-    run_qa_render(
-        snakemake.wildcards.scan,
-        snakemake.input.head,
-        snakemake.input.landmarks,
-        int(snakemake.params.size),
-        snakemake.output[0],
-    )
-except Exception:  # the cause goes to the rule's log, then the job fails
-    log.exception("%s failed", snakemake.rule)
-    raise
+run_qa_render(
+    snakemake.wildcards.scan,
+    snakemake.input.head,
+    snakemake.input.landmarks,
+    int(snakemake.params.size),
+    snakemake.output[0],
+)

@@ -7,14 +7,10 @@ from i3dmm.preprocess import run_register
 
 log = setup_logging(snakemake.log[0], "register")
 cfg = from_mapping(AlignConfig, snakemake.params.cfg, prefix="preprocess.align.")
-try:
-    run_register(
-        snakemake.wildcards.scan,
-        snakemake.input.landmarks,
-        snakemake.input.summary,
-        cfg,
-        snakemake.output[0],
-    )
-except Exception:  # the cause goes to the rule's log, then the job fails
-    log.exception("%s failed", snakemake.rule)
-    raise
+run_register(
+    snakemake.wildcards.scan,
+    snakemake.input.landmarks,
+    snakemake.input.summary,
+    cfg,
+    snakemake.output[0],
+)
