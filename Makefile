@@ -1,4 +1,5 @@
 # Two commands on a fresh machine: `make demo` and `make test`.
+# The install includes the optional extras (slurm plugin, dlib detection) so their tests run.
 VENV ?= .venv
 PY := $(VENV)/bin/python
 CORES ?= 2
@@ -18,7 +19,7 @@ $(VENV)/.installed: pyproject.toml
 	@test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install -q -e '.[dev,slurm,detect]'
 	@touch $@
 
 install: sysdeps $(VENV)/.installed
