@@ -158,12 +158,9 @@ def fit_latents(
         opt_g = torch.optim.Adam([zg], lr=cfg.lr)
         opt_c = torch.optim.Adam([zc], lr=cfg.lr)
         history = []
-        for it in range(cfg.iterations):
-            if it == decay_step and cfg.lr_decay != 1.0:
-                for opt in (opt_g, opt_c):
-                    for group in opt.param_groups:
-                        group["lr"] = cfg.lr * cfg.lr_decay
-            idx = torch.randint(0, n, (per_step,), generator=gen).to(dev)
+
+        def objective(idx, zg=zg, zc=zc):
+            """Fitting loss (+ the optional code loss) on the samples ``idx``."""
             loss, terms = _loss(
                 model,
                 weights,
@@ -180,6 +177,15 @@ def fit_latents(
                 extra = code_loss(zg, zc)
                 loss = loss + extra
                 terms = dict(terms, code=extra.detach(), total=loss.detach())
+            return loss, terms
+
+        for it in range(cfg.iterations):
+            if it == decay_step and cfg.lr_decay != 1.0:
+                for opt in (opt_g, opt_c):
+                    for group in opt.param_groups:
+                        group["lr"] = cfg.lr * cfg.lr_decay
+            idx = torch.randint(0, n, (per_step,), generator=gen).to(dev)
+            loss, terms = objective(idx)
             opt_g.zero_grad(set_to_none=True)
             opt_c.zero_grad(set_to_none=True)
             loss.backward()
@@ -193,20 +199,7 @@ def fit_latents(
             best = (history[-1]["total"], zg.detach().cpu(), zc.detach().cpu(), history)
             break
         with torch.no_grad():
-            final, _ = _loss(
-                model,
-                weights,
-                x_all[eval_idx],
-                s_all[eval_idx],
-                c_all[eval_idx],
-                zg,
-                zc,
-                cfg.autocast,
-                dev,
-                latent_scale,
-            )
-            if code_loss is not None:
-                final = final + code_loss(zg, zc)
+            final, _ = objective(eval_idx)
         restart_losses.append(float(final))
         if best is None or float(final) < best[0]:
             best = (float(final), zg.detach().cpu(), zc.detach().cpu(), history)
