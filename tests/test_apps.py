@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from tiny_models import tiny_config
 
 from i3dmm import correspond as cr
 from i3dmm.apps import (
@@ -28,7 +29,7 @@ from i3dmm.edit import (
     set_component,
 )
 from i3dmm.extract import ExtractConfig, extract_model_mesh
-from i3dmm.model import I3DMM, ModelConfig
+from i3dmm.model import I3DMM
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -44,15 +45,7 @@ DIMS = dict(geo_id_dim=4, geo_ex_dim=3, geo_h_dim=2, col_id_dim=4, col_h_dim=2)
 
 
 def tiny_model(seed=0) -> I3DMM:
-    cfg = ModelConfig(
-        n_frequencies=2,
-        ref_hidden=(16, 16),
-        deform_hidden=(16, 16),
-        deform_latent_in=(1,),
-        color_hidden=(16, 16),
-        color_latent_in=(1,),
-        **DIMS,
-    )
+    cfg = tiny_config(**DIMS)
     return I3DMM(cfg, seed=seed).eval()
 
 
@@ -548,39 +541,9 @@ def test_cli_sample_and_edit(checkpoint, tmp_path):
     cfg.write_text(
         yaml.safe_dump({"apps": SMALL, "extract": {"resolution": 16, "coarse_resolution": 16}})
     )
-    main(
-        [
-            "sample",
-            "--model",
-            str(checkpoint),
-            "-n",
-            "2",
-            "--seed",
-            "1",
-            "--out",
-            str(tmp_path / "a"),
-            "--config",
-            str(cfg),
-            "--device",
-            "cpu",
-        ]
-    )
-    main(
-        [
-            "sample",
-            "--model",
-            str(checkpoint),
-            "-n",
-            "2",
-            "--seed",
-            "1",
-            "--out",
-            str(tmp_path / "b"),
-            "--config",
-            str(cfg),
-            "--no-meshes",
-        ]
-    )
+    base = ["sample", "--model", str(checkpoint), "-n", "2", "--seed", "1", "--config", str(cfg)]
+    main([*base, "--out", str(tmp_path / "a"), "--device", "cpu"])
+    main([*base, "--out", str(tmp_path / "b"), "--no-meshes"])
     a, b = io.read_npz(tmp_path / "a" / "codes.npz"), io.read_npz(tmp_path / "b" / "codes.npz")
     assert np.array_equal(a["z_col"], b["z_col"]) and (tmp_path / "a" / "sample_1.ply").exists()
     io.save_torch(tmp_path / "fit.pt", {"z_geo": a["z_geo"][0], "z_col": a["z_col"][0]})

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from tiny_models import tiny_config
 
 from i3dmm.extract import marching_cubes
 from i3dmm.render import render_mesh
@@ -93,21 +94,9 @@ def test_color_render_applies_gamma():
 
 
 def test_model_fns_render_batched_equals_unbatched():
-    from i3dmm.model import I3DMM, ModelConfig
+    from i3dmm.model import I3DMM
 
-    cfg = ModelConfig(
-        n_frequencies=2,
-        ref_hidden=(16, 16),
-        deform_hidden=(16, 16),
-        deform_latent_in=(1,),
-        color_hidden=(16, 16),
-        color_latent_in=(1,),
-        geo_id_dim=4,
-        geo_ex_dim=4,
-        geo_h_dim=4,
-        col_id_dim=4,
-        col_h_dim=4,
-    )
+    cfg = tiny_config()
     model = I3DMM(cfg, seed=1).eval()
     zg, zc = torch.zeros(cfg.geo_dim), torch.zeros(cfg.col_dim)
     sdf_fn, color_fn = model_torch_fns(model, zg, zc)
@@ -143,20 +132,12 @@ def test_trace_on_cuda_matches_cpu():
 
 def test_model_depth_agrees_with_ray_cast_of_its_extracted_mesh():
     from i3dmm.extract import ExtractConfig, extract_model_mesh
-    from i3dmm.model import I3DMM, ModelConfig
+    from i3dmm.model import I3DMM
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        cfg = ModelConfig(
-            n_frequencies=2,
-            ref_hidden=(32, 32),
-            deform_hidden=(16, 16),
-            deform_latent_in=(1,),
-            color_hidden=(16, 16),
-            color_latent_in=(1,),
-            **{f"{k}_dim": 4 for k in ("geo_id", "geo_ex", "geo_h", "col_id", "col_h")},
-        )
+        cfg = tiny_config(ref_width=32)
         model = I3DMM(cfg, seed=0)
         gen = torch.Generator().manual_seed(0)
         opt = torch.optim.Adam(model.ref_net.parameters(), lr=2e-2)
