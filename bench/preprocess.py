@@ -69,6 +69,7 @@ def main() -> None:
             pre.align,
             [root / f"align/{s}.json" for s in scans],
             root / "align/summary.json",
+            root / "align/patches.npz",
         )
         t_align = time.perf_counter() - t
         for s in scans:

@@ -81,6 +81,20 @@ preprocess:
     # demo set moves the others by <= 0.1 mm / 0.05 deg (through the mean face).
     tol_mm: 0.2
     tol_deg: 0.1
+    # Refinement after the landmark alignment (an addition to the paper, which aligns by
+    # landmarks only): "icp" = robust point-to-plane ICP between every pair of scans on the
+    # rigid face (a ball of refine_radius x eye-chin distance around the eyes and nose,
+    # refine_depth of it behind), re-synchronised with weights (confidence^power); test scans
+    # are refined against every training scan. "none" = landmarks only. On the demo set it
+    # takes the same-head error from median 0.33 / max 1.33 deg to 0.13 / 0.34 deg.
+    refine: icp
+    refine_radius: 0.45
+    refine_depth: 0.2
+    refine_voxel_mm: 2.0
+    refine_kernel_mm: 2.0
+    refine_max_dist_mm: 6.0
+    refine_iterations: 30
+    refine_weight_power: 2.0
   close:
     # The flat neck patch lies this far (mm) below the lowest vertex.
     patch_drop_mm: 0.5

@@ -77,6 +77,20 @@ preprocess:
     # moved more than tol_mm or its rotation more than tol_deg.
     tol_mm: 0.05
     tol_deg: 0.01
+    # Refinement after the landmark alignment (an addition to the paper, which aligns by
+    # landmarks only): "icp" = robust point-to-plane ICP between every pair of scans on the
+    # rigid face (a ball of refine_radius x eye-chin distance around the eyes and nose,
+    # refine_depth of it behind), re-synchronised with weights (confidence^power); test scans
+    # are refined against every training scan. "none" = landmarks only. On the demo set it
+    # takes the same-head error from median 0.33 / max 1.33 deg to 0.13 / 0.34 deg.
+    refine: icp
+    refine_radius: 0.45
+    refine_depth: 0.2
+    refine_voxel_mm: 2.0
+    refine_kernel_mm: 2.0
+    refine_max_dist_mm: 6.0
+    refine_iterations: 30
+    refine_weight_power: 2.0
   close:
     # The flat neck patch lies this far (mm) below the lowest vertex.
     patch_drop_mm: 0.5

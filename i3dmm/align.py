@@ -10,6 +10,15 @@ rotations; its three leading eigenvectors give U up to one global rotation; each
 projected back onto SO(3). Translations then follow from a linear least-squares problem over
 all pairs. The result is cycle-consistent and treats no scan as the reference.
 
+Surface refinement (``refine: icp``, an addition to the paper's landmark-only alignment): the
+landmarks' noise (a pixel of detection error is about half a millimetre on the face) limits
+landmark Procrustes to about half a degree. After the landmark synchronisation every pair of
+scans is refined by robust point-to-plane ICP on the rigid part of the face (a ball around the
+eyes and nose: below the hairline and caps, above the mouth, so expressions and hairstyles move
+little of it), the pairwise transforms are re-synchronised, and test scans are refined against
+every training scan the same way (one row of the synchronisation). The gauge is fixed from the
+landmarks afterwards, as without refinement.
+
 The gauge (the one global rigid motion the synchronisation leaves free) is fixed from the
 landmarks of the synchronised mean face: x = subject's left (right-eye centre -> left-eye
 centre), y = up (mouth centre -> eye centre, orthogonalised, optionally pitched by a fixed
@@ -25,7 +34,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from i3dmm.contract import EYE_CORNERS, MOUTH_CORNERS, NOSE_TIP
+from i3dmm.contract import CHIN, EYE_CORNERS, MOUTH_CORNERS, NOSE_TIP
+
+REFINE_METHODS = ("none", "icp")
 
 
 @dataclass(frozen=True)
@@ -54,8 +65,46 @@ class AlignConfig:
     tol_mm: float = 0.2
     #: ... or its rotation changed by more than this (degrees).
     tol_deg: float = 0.1
+    #: Refinement after the landmark alignment: "icp" (pairwise ICP on the rigid face
+    #: region, re-synchronised) or "none" (landmarks only, as in the paper).
+    refine: str = "icp"
+    #: Rigid face region: points within this fraction of the eye-to-chin distance of the
+    #: centroid of the eye corners and the nose tip ...
+    refine_radius: float = 0.45
+    #: ... and no further than this fraction of it behind that centroid along the face
+    #: direction.
+    refine_depth: float = 0.2
+    #: Voxel size (mm) the region's points are thinned to.
+    refine_voxel_mm: float = 2.0
+    #: Scale (mm) of the robust (Tukey) ICP kernel: residuals beyond it have no weight.
+    refine_kernel_mm: float = 2.0
+    #: Correspondences farther apart than this (mm) are ignored.
+    refine_max_dist_mm: float = 6.0
+    #: ICP iterations per pair.
+    refine_iterations: int = 30
+    #: A pair's weight in the re-synchronisation is its ICP confidence (inliers / squared
+    #: RMS residual) to this power. ICP between two different faces is biased by their shape
+    #: difference, not only noisy, so the weights must fall faster than the inverse variance:
+    #: on the demo set power 1 leaves 87% of the same-head pairs within 0.5 deg / 1 mm,
+    #: power 2 all of them (max 0.33 deg).
+    refine_weight_power: float = 2.0
 
     def check(self) -> None:
+        if self.refine not in REFINE_METHODS:
+            raise ValueError(
+                f"preprocess.align.refine must be one of {REFINE_METHODS}, got {self.refine!r}"
+            )
+        for name in ("refine_radius", "refine_voxel_mm", "refine_kernel_mm"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"preprocess.align.{name} must be > 0")
+        if self.refine_depth < 0:
+            raise ValueError("preprocess.align.refine_depth must be >= 0")
+        if self.refine_max_dist_mm < self.refine_kernel_mm:
+            raise ValueError("preprocess.align.refine_max_dist_mm must be >= refine_kernel_mm")
+        if self.refine_weight_power < 0:
+            raise ValueError("preprocess.align.refine_weight_power must be >= 0")
+        if self.refine_iterations < 1:
+            raise ValueError("preprocess.align.refine_iterations must be >= 1")
         if self.mm_per_unit is not None and self.mm_per_unit <= 0:
             raise ValueError("preprocess.align.mm_per_unit must be > 0")
         if not 0 <= self.cube_margin < 1:
@@ -124,34 +173,52 @@ def pairwise_procrustes(faces: np.ndarray) -> np.ndarray:
     return T
 
 
-def synchronise(T: np.ndarray) -> np.ndarray:
+def synchronise(T: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
     """Spectral transformation synchronisation of pairwise transforms.
 
-    T (n, n, 4, 4) with T[i, j] mapping frame j onto frame i. Returns A (n, 4, 4) mapping
-    each frame i into one common frame (defined up to a global rigid motion), such that
-    A[i]^-1 A[j] approximates T[i, j] in the least-squares sense (exact without noise).
+    T (n, n, 4, 4) with T[i, j] mapping frame j onto frame i; weights (n, n) symmetric,
+    >= 0, the confidence of each pair (default: all equal; the diagonal is ignored). Returns
+    A (n, 4, 4) mapping each frame i into one common frame (defined up to a global rigid
+    motion), such that A[i]^-1 A[j] approximates T[i, j] in the weighted least-squares sense
+    (exact without noise). With weights the rotations are the leading eigenvectors of
+    D^-1 W (W the weighted block matrix with identity diagonal blocks, D its block degrees).
     """
     T = np.asarray(T, dtype=np.float64)
     if T.ndim != 4 or T.shape[0] != T.shape[1] or T.shape[2:] != (4, 4):
         raise ValueError(f"T must have shape (n, n, 4, 4), got {T.shape}")
     n = T.shape[0]
-    # Rotations: W[i, j] = R_ij ~ P_i^T P_j, so W = U U^T with U = [P_1^T; ...; P_n^T].
-    W = T[:, :, :3, :3].transpose(0, 2, 1, 3).reshape(3 * n, 3 * n)
+    off = ~np.eye(n, dtype=bool)
+    if weights is None:
+        w = np.ones((n, n))
+    else:
+        w = np.asarray(weights, dtype=np.float64)
+        if w.shape != (n, n) or not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise ValueError(f"weights must be a finite non-negative ({n}, {n}) array")
+        if not np.allclose(w, w.T):
+            raise ValueError("weights must be symmetric")
+        w = np.where(off, w, w[off].max() if n > 1 else 1.0)
+        lonely = np.flatnonzero(np.where(off, w, 0.0).sum(axis=1) == 0)
+        if n > 1 and len(lonely):
+            raise ValueError(f"weights: frames {lonely.tolist()} have no pair with weight > 0")
+    # Rotations: W[i, j] = w_ij R_ij ~ w_ij P_i^T P_j, so W U = D U with U = [P_1^T; ...].
+    W = (T[:, :, :3, :3] * w[:, :, None, None]).transpose(0, 2, 1, 3).reshape(3 * n, 3 * n)
     W = 0.5 * (W + W.T)
-    _, vecs = np.linalg.eigh(W)
-    V = vecs[:, -3:] * math.sqrt(n)
+    d = np.repeat(w.sum(axis=1), 3) ** -0.5
+    _, vecs = np.linalg.eigh(d[:, None] * W * d[None, :])
+    V = d[:, None] * vecs[:, -3:]
     blocks = V.reshape(n, 3, 3)
     if np.sum(np.linalg.det(blocks) > 0) < n / 2:
         blocks = -blocks
     P = np.stack([project_so3(b).T for b in blocks])  # frame i -> common
     # Translations: a_j - a_i = P_i t_ij for all ordered pairs i != j; gauge: sum(a) = 0.
-    rows_i, rows_j = np.nonzero(~np.eye(n, dtype=bool))
+    rows_i, rows_j = np.nonzero(off)
+    sw = np.sqrt(w[rows_i, rows_j])
     D = np.zeros((len(rows_i) + 1, n))
-    D[np.arange(len(rows_i)), rows_j] = 1.0
-    D[np.arange(len(rows_i)), rows_i] = -1.0
+    D[np.arange(len(rows_i)), rows_j] = sw
+    D[np.arange(len(rows_i)), rows_i] = -sw
     D[-1] = 1.0
     rhs = np.zeros((len(rows_i) + 1, 3))
-    rhs[:-1] = np.einsum("kab,kb->ka", P[rows_i], T[rows_i, rows_j, :3, 3])
+    rhs[:-1] = sw[:, None] * np.einsum("kab,kb->ka", P[rows_i], T[rows_i, rows_j, :3, 3])
     a = np.linalg.lstsq(D, rhs, rcond=None)[0]
     return np.stack([rigid(P[i], a[i]) for i in range(n)])
 
@@ -226,7 +293,11 @@ def align_faces(
     used = faces if cfg.use_ears else faces[:, :8]
     T = pairwise_procrustes(used)
     A = synchronise(T) if method == "sync" else chain_to_reference(T, reference)
-    face = faces[:, :8]
+    return _gauged(A, faces[:, :8], cfg)
+
+
+def _gauged(A: np.ndarray, face: np.ndarray, cfg: AlignConfig) -> Alignment:
+    """Fix the gauge of synchronised transforms A (n, 4, 4) from the (n, 8, 3) faces."""
     aligned = np.stack([apply(A[i], face[i]) for i in range(len(face))])
     G = canonical_gauge(aligned.mean(axis=0), cfg.origin_offset_mm, cfg.pitch_deg)
     A = np.einsum("ab,nbc->nac", G, A)
@@ -234,6 +305,149 @@ def align_faces(
     mean = aligned.mean(axis=0)
     res = np.sqrt(((aligned - mean) ** 2).sum(axis=2).mean(axis=1))
     return Alignment(transforms=A, mean_face=mean, residual_mm=res)
+
+
+@dataclass(frozen=True)
+class FacePatch:
+    """The rigid face region of one scan: thinned surface points with unit normals, (P, 3)
+    each, in the frame of the landmarks it was cut with (mm)."""
+
+    points: np.ndarray
+    normals: np.ndarray
+
+    def moved(self, T: np.ndarray) -> FacePatch:
+        """The patch in another frame: points through T (4, 4), normals rotated."""
+        return FacePatch(apply(T, self.points), self.normals @ np.asarray(T)[:3, :3].T)
+
+
+def rigid_face_patch(
+    vertices: np.ndarray, normals: np.ndarray, face: np.ndarray, cfg: AlignConfig
+) -> FacePatch:
+    """Cut the rigid face region (see :class:`AlignConfig`) out of a scan's surface.
+
+    vertices, normals (V, 3) in mm; face (8, 3) the scan's face landmarks, same frame. The
+    region is thinned to one point per ``cfg.refine_voxel_mm`` voxel (deterministic).
+    Raises ``ValueError`` when fewer than 50 points remain.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    face = np.asarray(face, dtype=np.float64)
+    if v.ndim != 2 or v.shape[1] != 3 or nrm.shape != v.shape:
+        raise ValueError(f"vertices and normals must both be (V, 3), got {v.shape}, {nrm.shape}")
+    if face.shape[0] < 8 or not np.isfinite(face[:8]).all():
+        raise ValueError("face must hold the 8 finite face landmarks first")
+    eyes = face[list(EYE_CORNERS)].mean(axis=0)
+    centre = face[[*EYE_CORNERS, NOSE_TIP]].mean(axis=0)
+    height = np.linalg.norm(eyes - face[CHIN])
+    forward = face[NOSE_TIP] - face[[*EYE_CORNERS, *MOUTH_CORNERS]].mean(axis=0)
+    forward /= max(np.linalg.norm(forward), 1e-12)
+    rel = v - centre
+    keep = (np.linalg.norm(rel, axis=1) < cfg.refine_radius * height) & (
+        rel @ forward > -cfg.refine_depth * height
+    )
+    keep &= np.isfinite(nrm).all(axis=1)
+    idx = np.flatnonzero(keep)
+    cells = np.floor(v[idx] / cfg.refine_voxel_mm).astype(np.int64)
+    _, first = np.unique(cells, axis=0, return_index=True)
+    idx = idx[np.sort(first)]
+    if len(idx) < 50:
+        raise ValueError(f"the rigid face region holds only {len(idx)} surface points")
+    n = nrm[idx] / np.maximum(np.linalg.norm(nrm[idx], axis=1, keepdims=True), 1e-12)
+    return FacePatch(v[idx], n)
+
+
+def icp(source: FacePatch, target: FacePatch, cfg: AlignConfig) -> tuple[np.ndarray, float]:
+    """Robust point-to-plane ICP (open3d, Tukey kernel) moving source onto target.
+
+    Both patches in one frame, already roughly aligned (the identity is the start). Returns
+    the (4, 4) transform and its confidence: matched points (closer than
+    ``cfg.refine_max_dist_mm``) / squared RMS point-to-plane residual (mm^-2),
+    i.e. the inverse variance of the fit, large for two scans of one surface.
+    """
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+
+    def cloud(patch: FacePatch):
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(patch.points))
+        pc.normals = o3d.utility.Vector3dVector(patch.normals)
+        return pc
+
+    result = reg.registration_icp(
+        cloud(source),
+        cloud(target),
+        cfg.refine_max_dist_mm,
+        np.eye(4),
+        reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=cfg.refine_kernel_mm)),
+        reg.ICPConvergenceCriteria(max_iteration=cfg.refine_iterations),
+    )
+    C = np.asarray(result.transformation, dtype=np.float64).copy()
+    pairs = np.asarray(result.correspondence_set)
+    if len(pairs) < 3:
+        return C, 0.0
+    moved = apply(C, source.points[pairs[:, 0]])
+    r = np.einsum("kd,kd->k", moved - target.points[pairs[:, 1]], target.normals[pairs[:, 1]])
+    rms = math.sqrt(float(np.mean(r**2)))
+    return C, len(r) / max(rms, 0.05) ** 2
+
+
+def refine_pairwise(
+    A: np.ndarray, patches: list[FacePatch], cfg: AlignConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pairwise ICP on the rigid face patches around a first alignment.
+
+    A (n, 4, 4) scan frame -> common frame (e.g. the landmark synchronisation); patches in
+    the scan frames. Returns T (n, n, 4, 4), T[i, j] mapping scan j's frame onto scan i's,
+    and the (n, n) symmetric confidences of :func:`icp`.
+    """
+    n = len(patches)
+    if A.shape != (n, 4, 4):
+        raise ValueError(f"A must have shape ({n}, 4, 4), got {A.shape}")
+    moved = [p.moved(A[i]) for i, p in enumerate(patches)]
+    T = np.tile(np.eye(4), (n, n, 1, 1))
+    conf = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1, n):
+            C, conf[i, j] = icp(moved[j], moved[i], cfg)
+            conf[j, i] = conf[i, j]
+            T[i, j] = np.linalg.inv(A[i]) @ C @ A[j]
+            T[j, i] = np.linalg.inv(T[i, j])
+    return T, conf
+
+
+def align_scans(faces: np.ndarray, patches: list[FacePatch] | None, cfg: AlignConfig) -> Alignment:
+    """The alignment of the training scans: landmark synchronisation (:func:`align_faces`),
+    then, with ``cfg.refine == "icp"``, pairwise ICP on the rigid face patches (scan
+    frames, one per scan), re-synchronised and re-gauged from the landmarks."""
+    al = align_faces(faces, cfg)
+    if cfg.refine == "none":
+        return al
+    if patches is None or len(patches) != len(al.transforms):
+        raise ValueError("refine='icp' needs one face patch per scan")
+    T, conf = refine_pairwise(al.transforms, patches, cfg)
+    w = (conf / max(conf.max(), 1e-12)) ** cfg.refine_weight_power
+    return _gauged(synchronise(T, w), np.asarray(faces, dtype=np.float64)[:, :8], cfg)
+
+
+def refine_register(
+    T: np.ndarray, patch: FacePatch, references: list[FacePatch], cfg: AlignConfig
+) -> np.ndarray:
+    """Refine one scan's registration T (4, 4, scan -> canonical) against the training scans'
+    patches (canonical frame): the confidence-weighted mean of its ICP corrections onto each
+    of them, i.e. one row of the synchronisation with the training scans held fixed.
+    Returns (4, 4)."""
+    if cfg.refine == "none":
+        return np.asarray(T, dtype=np.float64)
+    if not references:
+        raise ValueError("refine_register needs at least one reference patch")
+    moved = patch.moved(T)
+    fits = [icp(moved, ref, cfg) for ref in references]
+    w = np.array([c for _, c in fits])
+    if not w.max() > 0:
+        raise ValueError("no training face patch overlaps this scan's face (refine_max_dist_mm)")
+    w = (w / max(w.max(), 1e-12)) ** cfg.refine_weight_power
+    C = np.average([C for C, _ in fits], axis=0, weights=w)
+    return rigid(project_so3(C[:3, :3]), C[:3, 3]) @ T
 
 
 def register_face(face: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, float]:

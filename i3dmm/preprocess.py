@@ -18,11 +18,14 @@ import numpy as np
 from i3dmm import io
 from i3dmm.align import (
     AlignConfig,
-    align_faces,
+    FacePatch,
+    align_scans,
     apply,
     dataset_scale,
     keep_previous,
+    refine_register,
     register_face,
+    rigid_face_patch,
 )
 from i3dmm.closing import CloseConfig, close_head
 from i3dmm.contract import ALL_LANDMARKS, UNITS_TO_MM, ScanError
@@ -117,6 +120,37 @@ def _write_record(path: PathLike, new: dict, lm_raw: np.ndarray, cfg: AlignConfi
     return kept
 
 
+def _face_patch(scan: str, mesh, lm_mm: np.ndarray, unit_mm: float, cfg: AlignConfig):
+    """The rigid face patch of a cropped mesh (raw units) in raw mm, or None (no refinement)."""
+    if cfg.refine == "none":
+        return None
+    try:
+        return rigid_face_patch(mesh.vertices * unit_mm, mesh.vertex_normals, lm_mm[:8], cfg)
+    except ValueError as exc:
+        raise ScanError(scan, f"alignment refinement: {exc}") from exc
+
+
+def _write_patches(path: PathLike, scans: list[str], patches: list[FacePatch | None]) -> None:
+    """The training scans' face patches (canonical mm) for the registration of test scans."""
+    have = [p for p in patches if p is not None]
+    sizes = [len(p.points) for p in have]
+    io.write_npz(
+        path,
+        scans=np.array(scans if have else [], dtype=str),
+        offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+        points=np.concatenate([p.points for p in have]) if have else np.zeros((0, 3)),
+        normals=np.concatenate([p.normals for p in have]) if have else np.zeros((0, 3)),
+    )
+
+
+def _read_patches(path: PathLike) -> list[FacePatch]:
+    d = io.read_npz(path)
+    o = d["offsets"]
+    return [
+        FacePatch(d["points"][a:b], d["normals"][a:b]) for a, b in zip(o[:-1], o[1:], strict=True)
+    ]
+
+
 def run_align(
     scans: list[str],
     lifted_paths: list[PathLike],
@@ -124,8 +158,10 @@ def run_align(
     cfg: AlignConfig,
     outs: list[PathLike],
     summary_out: PathLike,
+    patches_out: PathLike,
 ) -> dict:
-    """Synchronise the training scans; write per-scan records and the summary.
+    """Synchronise the training scans; write per-scan records, the summary and the face
+    patches (canonical frame) that test scans are refined against.
 
     Each per-scan output is rewritten with its previous content when the new transform is
     within ``cfg.tol_mm`` / ``cfg.tol_deg`` of it (so Snakemake's checksums see no change).
@@ -136,16 +172,21 @@ def run_align(
     if len(scans) < 2:
         raise ValueError(f"alignment needs at least 2 training scans, got {len(scans)}")
     lifted = [read_lifted(s, p) for s, p in zip(scans, lifted_paths, strict=True)]
-    al = align_faces(np.stack([lm for lm, _ in lifted]), cfg)
+    meshes = [io.load_mesh(p, s) for s, p in zip(scans, cropped_paths, strict=True)]
+    patches = [
+        _face_patch(s, m, lm, u, cfg) for s, m, (lm, u) in zip(scans, meshes, lifted, strict=True)
+    ]
+    al = align_scans(np.stack([lm for lm, _ in lifted]), patches, cfg)
     reach = 0.0
-    for (_, unit_mm), path, T in zip(lifted, cropped_paths, al.transforms, strict=True):
-        v = io.load_mesh(path).vertices * unit_mm
-        reach = max(reach, float(np.abs(apply(T, v)).max()))
+    for (_, unit_mm), mesh, T in zip(lifted, meshes, al.transforms, strict=True):
+        reach = max(reach, float(np.abs(apply(T, mesh.vertices * unit_mm)).max()))
     mpu = dataset_scale(reach, cfg)
     kept = []
     for scan, (lm, unit_mm), T, out in zip(scans, lifted, al.transforms, outs, strict=True):
         if _write_record(out, _record(scan, T, unit_mm, mpu), lm / unit_mm, cfg):
             kept.append(scan)
+    moved = [p if p is None else p.moved(T) for p, T in zip(patches, al.transforms, strict=True)]
+    _write_patches(patches_out, scans, moved)
     ears = np.stack([apply(T, lm[8:]) for (lm, _), T in zip(lifted, al.transforms, strict=True)])
     seen = np.isfinite(ears).all(axis=2)  # (n, 8): ear landmark visible in scan
     total = np.where(seen[..., None], ears, 0.0).sum(axis=0)
@@ -155,14 +196,17 @@ def run_align(
         "scans": scans,
         "mm_per_unit": mpu,
         "max_reach_mm": reach,
+        "refine": cfg.refine,
         "mean_landmarks": np.concatenate([al.mean_face, mean_ears]),
         "residual_mm": dict(zip(scans, al.residual_mm.tolist(), strict=True)),
         "kept_previous": kept,
     }
     io.write_json(summary_out, summary)
     log.info(
-        "aligned %d scans: median residual %.3f mm, %.1f mm per unit, %d kept previous",
+        "aligned %d scans (refine: %s): median landmark residual %.3f mm, %.1f mm per unit, "
+        "%d kept previous",
         len(scans),
+        cfg.refine,
         float(np.median(al.residual_mm)),
         mpu,
         len(kept),
@@ -171,9 +215,16 @@ def run_align(
 
 
 def run_register(
-    scan: str, lifted_path: PathLike, summary_path: PathLike, cfg: AlignConfig, out: PathLike
+    scan: str,
+    lifted_path: PathLike,
+    cropped_path: PathLike,
+    summary_path: PathLike,
+    patches_path: PathLike,
+    cfg: AlignConfig,
+    out: PathLike,
 ) -> float:
-    """Align one (test) scan onto the training mean landmarks; returns its face RMS (mm).
+    """Align one (test) scan onto the training mean landmarks, then refine it against the
+    training scans' face patches; returns its face landmark RMS (mm).
 
     Test scans do not enter the synchronisation, so adding one never moves a training scan.
     """
@@ -181,6 +232,13 @@ def run_register(
     mean = np.array(summary["mean_landmarks"], dtype=float)
     lm, unit_mm = read_lifted(scan, lifted_path)
     T, res = register_face(lm if cfg.use_ears else lm[:8], mean if cfg.use_ears else mean[:8])
+    patch = _face_patch(scan, io.load_mesh(cropped_path, scan), lm, unit_mm, cfg)
+    if patch is not None:
+        try:
+            T = refine_register(T, patch, _read_patches(patches_path), cfg)
+        except ValueError as exc:
+            raise ScanError(scan, f"alignment refinement: {exc}") from exc
+        res = float(np.sqrt(((apply(T, lm[:8]) - mean[:8]) ** 2).sum(axis=1).mean()))
     kept = _write_record(out, _record(scan, T, unit_mm, summary["mm_per_unit"]), lm / unit_mm, cfg)
     log.info("%s: registered, residual %.3f mm%s", scan, res, " (kept previous)" if kept else "")
     return res

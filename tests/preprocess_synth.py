@@ -71,13 +71,16 @@ def preprocessed(noise: bool = True) -> Path:
         cfg.align,
         [out / f"align/{s}.json" for s in train],
         out / "align/summary.json",
+        out / "align/patches.npz",
     )
     for s in sheet.index:
         if s not in train:
             run_register(
                 s,
                 out / f"lm/{s}.json",
+                out / f"crop/{s}.ply",
                 out / "align/summary.json",
+                out / "align/patches.npz",
                 cfg.align,
                 out / f"align/{s}.json",
             )

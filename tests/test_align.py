@@ -8,15 +8,19 @@ from scipy.spatial.transform import Rotation
 
 from i3dmm.align import (
     AlignConfig,
+    FacePatch,
     align_faces,
     apply,
     canonical_gauge,
     chain_to_reference,
     dataset_scale,
+    icp,
     keep_previous,
     procrustes,
+    refine_register,
     relative_error,
     rigid,
+    rigid_face_patch,
     synchronise,
     transform_change,
 )
@@ -181,3 +185,113 @@ def test_sync_beats_chaining_on_noisy_landmarks_with_hidden_ears():
         sync = mean_deg(align_faces(X, cfg).transforms)
         chain = [mean_deg(align_faces(X, cfg, "chain", ref).transforms) for ref in range(n)]
         assert sync < np.mean(chain) and sync < 0.8 * max(chain), (seed, sync, chain)
+
+
+def pairwise_from(poses):
+    """Exact pairwise transforms T[i, j] (scan j -> scan i) of poses canonical -> scan."""
+    n = len(poses)
+    return np.array([[poses[i] @ np.linalg.inv(poses[j]) for j in range(n)] for i in range(n)])
+
+
+def rel_deg(A, poses, i, j):
+    return relative_error(A[i], A[j], np.linalg.inv(poses[i]), np.linalg.inv(poses[j]))[0]
+
+
+def test_weighted_synchronise_is_exact_without_noise():
+    poses = random_poses(5, 4)
+    w = np.random.default_rng(0).uniform(0.1, 10.0, (5, 5))
+    A = synchronise(pairwise_from(poses), w + w.T)
+    for i in range(5):
+        for j in range(5):
+            assert rel_deg(A, poses, i, j) < 1e-4
+
+
+def test_weights_let_a_confident_pair_dominate():
+    # Pair (0, 1) exact and confident; every other pair rotated by 2 degrees of noise.
+    poses = random_poses(6, 5)
+    T = pairwise_from(poses)
+    rng = np.random.default_rng(1)
+    for i in range(6):
+        for j in range(i + 1, 6):
+            if (i, j) != (0, 1):
+                noise = Rotation.from_rotvec(rng.normal(size=3) * math.radians(2.0)).as_matrix()
+                T[i, j] = rigid(noise, rng.normal(0.0, 2.0, 3)) @ T[i, j]
+                T[j, i] = np.linalg.inv(T[i, j])
+    w = np.ones((6, 6))
+    w[0, 1] = w[1, 0] = 1e4
+    plain, weighted = synchronise(T), synchronise(T, w)
+    assert rel_deg(weighted, poses, 0, 1) < 0.01 < rel_deg(plain, poses, 0, 1)
+
+
+def test_synchronise_rejects_bad_weights():
+    T = pairwise_from(random_poses(3, 6))
+    with pytest.raises(ValueError, match="weights"):
+        synchronise(T, -np.ones((3, 3)))
+    with pytest.raises(ValueError, match="symmetric"):
+        synchronise(T, np.triu(np.ones((3, 3))))
+
+
+def bumpy_patch(seed=0, shift=0.0):
+    """A 100 x 100 mm face-like height field (nose bump, brow ridge) sampled on a 2 mm grid,
+    with normals; ``shift`` changes its shape (another 'identity')."""
+    x, y = np.meshgrid(np.arange(-50.0, 50.0, 2.0), np.arange(-50.0, 50.0, 2.0))
+    x, y = x.ravel(), y.ravel()
+
+    def h(x, y):
+        nose = 25 * np.exp(-(x**2 / 150 + (y + 10) ** 2 / 600))
+        brow = 8 * np.exp(-((y - 20 - shift) ** 2) / 60) * np.exp(-(x**2) / 2000)
+        return nose + brow - 0.01 * (x**2 + y**2)
+
+    z = h(x, y)
+    e = 1e-4
+    gx, gy = (h(x + e, y) - z) / e, (h(x, y + e) - z) / e
+    n = np.stack([-gx, -gy, np.ones_like(z)], axis=1)
+    return FacePatch(np.stack([x, y, z], axis=1), n / np.linalg.norm(n, axis=1, keepdims=True))
+
+
+def test_icp_recovers_a_small_known_motion_and_rates_a_same_surface_fit_higher():
+    target = bumpy_patch()
+    motion = rigid(
+        Rotation.from_euler("xyz", [1.5, -1.0, 2.0], degrees=True).as_matrix(), [1, -2, 1.5]
+    )
+    source = target.moved(np.linalg.inv(motion))
+    C, same = icp(source, target, AlignConfig())
+    deg, mm = relative_error(C, np.eye(4), motion, np.eye(4), at=np.zeros(3))
+    assert deg < 0.02 and mm < 0.02, (deg, mm)
+    _, other = icp(bumpy_patch(shift=4.0).moved(np.linalg.inv(motion)), target, AlignConfig())
+    assert same > 10 * other
+
+
+def test_refine_register_averages_the_corrections_onto_the_references():
+    target = bumpy_patch()
+    motion = rigid(Rotation.from_euler("y", 1.0, degrees=True).as_matrix(), [0.5, 0.0, 0.0])
+    T = refine_register(np.linalg.inv(motion), target, [target, target], AlignConfig())
+    np.testing.assert_allclose(T, np.eye(4), atol=1e-3)
+    off = refine_register(motion, target, [target], AlignConfig(refine="none"))
+    np.testing.assert_array_equal(off, motion)
+
+
+def test_rigid_face_patch_is_the_ball_around_eyes_and_nose_in_front():
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-150.0, 150.0, (200000, 3))
+    normals = np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    cfg = AlignConfig()
+    patch = rigid_face_patch(points, normals, FACE, cfg)
+    centre = FACE[[0, 1, 2, 3, 4]].mean(axis=0)
+    height = np.linalg.norm(FACE[:4].mean(axis=0) - FACE[7])
+    rel = patch.points - centre
+    assert np.linalg.norm(rel, axis=1).max() < cfg.refine_radius * height
+    forward = FACE[4] - FACE[[0, 1, 2, 3, 5, 6]].mean(axis=0)
+    assert (rel @ (forward / np.linalg.norm(forward))).min() > -cfg.refine_depth * height
+    # thinned to one point per voxel, deterministic
+    cells = np.floor(patch.points / cfg.refine_voxel_mm)
+    assert len(np.unique(cells, axis=0)) == len(cells)
+    again = rigid_face_patch(points, normals, FACE, cfg)
+    np.testing.assert_array_equal(again.points, patch.points)
+    with pytest.raises(ValueError, match="surface points"):
+        rigid_face_patch(points[:10], normals[:10], FACE, cfg)
+
+
+def test_align_config_rejects_unknown_refinement():
+    with pytest.raises(ValueError, match="refine"):
+        AlignConfig(refine="pca").check()

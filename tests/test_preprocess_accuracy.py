@@ -9,7 +9,7 @@ from preprocess_synth import preprocessed, sheet, synth_dataset, truth
 from scipy.spatial import cKDTree
 
 from i3dmm import io
-from i3dmm.align import AlignConfig, align_faces, relative_error
+from i3dmm.align import AlignConfig, align_scans, relative_error, rigid_face_patch
 from i3dmm.contract import UNITS_TO_MM
 from i3dmm.crop import crop_plane
 from i3dmm.landmarks import LandmarkConfig, detect_face_2d, lift_landmarks
@@ -18,9 +18,10 @@ from i3dmm.preprocess import read_lifted
 pytest.importorskip("i3dmm.synthetic")
 
 
-def raw_mm_to_canonical(out, src, scan):
-    """Our transform from raw mm (not raw units) to the canonical frame."""
-    rec = io.read_json(out / f"align/{scan}.json")
+def raw_mm_to_canonical(out, src, scan, records=None):
+    """Our transform from raw mm (not raw units) to the canonical frame (alignment records
+    in ``records``, default ``out/align``)."""
+    rec = io.read_json((records or out / "align") / f"{scan}.json")
     unit = UNITS_TO_MM[io.read_json(src / f"truth/{scan}.json")["units"]]
     return np.array(rec["matrix"]) @ np.diag([1 / unit] * 3 + [1.0])
 
@@ -55,18 +56,26 @@ def test_same_head_in_two_poses_and_units(noise):
             np.linalg.inv(pb),
             at=la[:8].mean(axis=0),  # translation error measured at the face
         )
-        if noise:  # landmark noise 1 px (face_2d) / 1 mm (ears): the noise floor is ~0.5 deg
-            assert deg < 1.0 and mm < 1.0, (subject, deg, mm)
-        else:  # exact 2D landmarks; lifting onto the 0.25 mm noisy surface still errs ~0.3 mm
-            assert deg < 0.3 and mm < 0.5, (subject, deg, mm)
+        # 1 px face_2d noise alone limits landmark Procrustes to ~0.5 deg; the ICP refinement
+        # on the face brings every pair well inside the acceptance (0.5 deg, 1 mm)
+        assert deg < 0.5 and mm < 1.0, (subject, deg, mm)
     assert units == {"mm", "cm"} or not noise
 
 
 def test_different_heads_close_to_the_noise_free_alignment():
+    """The same method (landmark synchronisation + ICP refinement) started from the true
+    landmarks, on the same cropped heads, is the reference."""
     src, out = synth_dataset(True), preprocessed(True)
     rows = sheet(src)
     train = [s for s in rows.index if rows.loc[s, "split"] == "train"]
-    ideal = align_faces(np.stack([truth(src, s)[0] for s in train]), AlignConfig())
+    cfg = AlignConfig()
+    true = [truth(src, s)[0] for s in train]
+    patches = []
+    for s, lm in zip(train, true, strict=True):
+        mesh = io.load_mesh(out / f"crop/{s}.ply")
+        unit = UNITS_TO_MM[io.read_json(src / f"truth/{s}.json")["units"]]
+        patches.append(rigid_face_patch(mesh.vertices * unit, mesh.vertex_normals, lm, cfg))
+    ideal = align_scans(np.stack(true), patches, cfg)
     ours = [raw_mm_to_canonical(out, src, s) for s in train]
     for i in range(len(train)):
         for j in range(i + 1, len(train)):
@@ -129,3 +138,45 @@ def test_dlib_finds_the_face_on_a_generator_front_image():
     # dlib's eye corners, nose tip and mouth corners land within a few mm of the generator's
     # definitions; its chin (jaw contour point 8) sits lower than the generator's chin point.
     assert np.all(err[:7] < 10.0), err
+
+
+def test_registered_scan_matches_its_sibling_within_half_a_degree(tmp_path):
+    """A scan held out of the synchronisation and registered like a test scan (mean landmarks,
+    then ICP against the training patches) lands where the same head's training scan says."""
+    from i3dmm.preprocess import run_align, run_register
+
+    src, out = synth_dataset(True), preprocessed(True)
+    rows = sheet(src)
+    held, sibling = "s01_neutral_cap1", "s01_neutral_short"
+    train = [s for s in rows.index if rows.loc[s, "split"] == "train" and s != held]
+    run_align(
+        train,
+        [out / f"lm/{s}.json" for s in train],
+        [out / f"crop/{s}.ply" for s in train],
+        AlignConfig(),
+        [tmp_path / f"{s}.json" for s in train],
+        tmp_path / "summary.json",
+        tmp_path / "patches.npz",
+    )
+    errors = {}
+    for refine in ("none", "icp"):
+        run_register(
+            held,
+            out / f"lm/{held}.json",
+            out / f"crop/{held}.ply",
+            tmp_path / "summary.json",
+            tmp_path / "patches.npz",
+            AlignConfig(refine=refine, tol_mm=0.0, tol_deg=0.0),
+            tmp_path / f"{held}.json",
+        )
+        at, pose_h = truth(src, held)
+        _, pose_s = truth(src, sibling)
+        errors[refine] = relative_error(
+            raw_mm_to_canonical(out, src, held, tmp_path),
+            raw_mm_to_canonical(out, src, sibling, tmp_path),
+            np.linalg.inv(pose_h),
+            np.linalg.inv(pose_s),
+            at=at[:8].mean(axis=0),
+        )
+    assert errors["icp"][0] < 0.5 and errors["icp"][1] < 1.0, errors
+    assert errors["icp"][0] < errors["none"][0], errors

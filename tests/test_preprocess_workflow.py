@@ -21,6 +21,12 @@ TARGETS = ["results/qa/preprocess.tsv", "results/qa/preprocess_grid.png"]
 def make_project(tmp: Path, scans):
     """A copied project whose sheet data/scans.tsv holds synthetic test-shape scans."""
     copy_project(tmp, "data/scans.tsv")
+    # These analytic heads are surfaces of revolution, on which ICP is degenerate (it may spin
+    # about the axis): align them by landmarks only. The generator-data tests cover "icp".
+    cfg = tmp / "config" / "config.yaml"
+    text = cfg.read_text()
+    assert "    refine: icp\n" in text
+    cfg.write_text(text.replace("    refine: icp\n", "    refine: none\n"))
     rows = [write_scan(tmp / "data", **s)[0] for s in scans]
     io.write_sheet(tmp / "data" / "scans.tsv", pd.DataFrame(rows))
     return rows

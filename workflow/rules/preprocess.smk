@@ -57,7 +57,7 @@ rule crop:
 
 
 rule align:
-    """Pairwise Procrustes + transformation synchronisation of the training scans."""
+    """Pairwise Procrustes + synchronisation of the training scans, refined by ICP on the face."""
     input:
         landmarks=expand("results/landmarks/{scan}.json", scan=TRAIN_SCANS),
         cropped=expand("results/cropped/{scan}.ply", scan=TRAIN_SCANS),
@@ -65,6 +65,7 @@ rule align:
     output:
         records=[update(f"results/align/{s}.json") for s in TRAIN_SCANS],
         summary="results/align/summary.json",
+        patches="results/align/patches.npz",
     log:
         "logs/align/align.log",
     benchmark:
@@ -79,10 +80,12 @@ rule align:
 
 
 rule register:
-    """Align one test scan onto the synchronised mean face of the training scans."""
+    """Align one test scan onto the training scans (mean landmarks, then ICP on the face)."""
     input:
         landmarks="results/landmarks/{scan}.json",
+        cropped="results/cropped/{scan}.ply",
         summary="results/align/summary.json",
+        patches="results/align/patches.npz",
         code=lib("align", "io", "preprocess"),
     output:
         update("results/align/{scan}.json"),

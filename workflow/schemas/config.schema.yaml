@@ -80,7 +80,9 @@ properties:
         type: object
         description: >
           i3dmm.align.AlignConfig (origin_offset_mm, use_ears, pitch_deg, mm_per_unit,
-          cube_margin, scale_step_mm, tol_mm, tol_deg).
+          cube_margin, scale_step_mm, tol_mm, tol_deg, refine (icp or none), refine_radius,
+          refine_depth, refine_voxel_mm, refine_kernel_mm, refine_max_dist_mm,
+          refine_iterations, refine_weight_power).
       close:
         type: object
         description: i3dmm.closing.CloseConfig (patch_drop_mm, merge_tol_mm).

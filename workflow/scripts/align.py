@@ -14,4 +14,5 @@ run_align(
     cfg,
     list(snakemake.output.records),
     snakemake.output.summary,
+    snakemake.output.patches,
 )

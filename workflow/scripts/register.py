@@ -1,4 +1,4 @@
-"""Adapter: a test scan's lifted landmarks + the training summary -> results/align/{scan}.json."""
+"""Adapter: a test scan's landmarks, cropped head + the training alignment -> its record."""
 
 from i3dmm.align import AlignConfig
 from i3dmm.config import from_mapping
@@ -10,7 +10,9 @@ cfg = from_mapping(AlignConfig, snakemake.params.cfg, prefix="preprocess.align."
 run_register(
     snakemake.wildcards.scan,
     snakemake.input.landmarks,
+    snakemake.input.cropped,
     snakemake.input.summary,
+    snakemake.input.patches,
     cfg,
     snakemake.output[0],
 )
