@@ -3,7 +3,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 CORES ?= 2
-SNAKE := $(PY) -m snakemake --cores $(CORES) --printshellcmds
+SNAKE := $(PY) -m snakemake --workflow-profile workflow/profiles/default --cores $(CORES)
 
 .PHONY: demo test lint sysdeps install clean
 

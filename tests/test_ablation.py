@@ -97,3 +97,10 @@ def test_slurm_profile_plans_the_same_jobs(tmp_path):
     _demo_sheet(tmp_path)
     slurm = planned_jobs(tmp_path, "--profile", "workflow/profiles/slurm", "ablations")
     assert slurm == planned_jobs(tmp_path, "ablations")
+
+
+def test_default_profile_parses_and_plans_the_same_jobs(tmp_path):
+    copy_project(tmp_path, "data/scans.tsv")
+    _demo_sheet(tmp_path)
+    local = planned_jobs(tmp_path, "--workflow-profile", "workflow/profiles/default", "ablations")
+    assert local and local == planned_jobs(tmp_path, "ablations")

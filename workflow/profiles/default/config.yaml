@@ -1,4 +1,4 @@
-# Local defaults: `snakemake --profile workflow/profiles/default` (make demo uses its settings).
+# Local defaults: `snakemake --workflow-profile workflow/profiles/default` (the make targets pass it).
 cores: 2
 printshellcmds: true
 rerun-incomplete: true
