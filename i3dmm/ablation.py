@@ -27,6 +27,14 @@ ROWS: tuple[tuple[str, str, bool], ...] = (
     ("fscore", "F-score", False),
     ("colour", "Color", True),
 )
+#: Rows added where the generator's truth gives correspondences (not in the supplementary,
+#: which shows these qualitatively): median dense correspondence error between the test fits,
+#: and median error of the landmarks transferred from one fit to the others (face, ears).
+TRUTH_ROWS: tuple[tuple[str, str, bool], ...] = (
+    ("correspondence_mm", "Correspondence (mm)", True),
+    ("face_transfer_mm", "Face landmark transfer (mm)", True),
+    ("ear_transfer_mm", "Ear landmark transfer (mm)", True),
+)
 
 
 def merge_config(base: Mapping[str, Any], override: Mapping[str, Any] | None) -> dict:
@@ -50,15 +58,39 @@ def variant_section(
     return merge_config(config.get(section) or {}, override)
 
 
-def ablation_table(tables: Mapping[str, pd.DataFrame], region: str = "face") -> pd.DataFrame:
+def transfer_medians(table: pd.DataFrame) -> dict[str, float]:
+    """Median landmark transfer error (mm) of face and ear landmarks over the other scans.
+
+    table: columns source, scan, landmark, error_mm (``landmark_transfer.csv``); the source's
+    own row (identity transfer) and landmarks without truth (NaN) are left out.
+    """
+    t = table[(table["source"] != table["scan"]) & np.isfinite(table["error_mm"])]
+    ear = t["landmark"].str.contains("_ear_")
+    med = {"face_transfer_mm": t.loc[~ear, "error_mm"], "ear_transfer_mm": t.loc[ear, "error_mm"]}
+    return {k: float(v.median()) if len(v) else float("nan") for k, v in med.items()}
+
+
+def ablation_table(
+    tables: Mapping[str, pd.DataFrame],
+    region: str = "face",
+    correspondence: Mapping[str, Mapping] | None = None,
+    transfer: Mapping[str, pd.DataFrame] | None = None,
+) -> pd.DataFrame:
     """Per-variant means of one region over the test scans.
 
     tables: variant -> metric table (columns scan, method, region, chamfer_mm, fscore, ...).
-    Returns a DataFrame with one row per variant (in VARIANT_LABELS order) and columns
-    variant, scans, chamfer_mm, fscore, colour.
+    correspondence: variant -> correspondence summary (``cross.median``, mm); transfer:
+    variant -> landmark transfer table (see :func:`transfer_medians`); both optional (the
+    generator's truth). Returns a DataFrame with one row per variant (in VARIANT_LABELS order)
+    and columns variant, scans, chamfer_mm, fscore, colour (+ the TRUTH_ROWS columns given).
     """
     if not tables:
         raise ValueError("tables must hold at least one variant")
+    for name, extra in (("correspondence", correspondence), ("transfer", transfer)):
+        if extra is not None and set(extra) != set(tables):
+            raise ValueError(
+                f"{name} must cover the variants {sorted(tables)}, got {sorted(extra)}"
+            )
     unknown = sorted(set(tables) - set(VARIANT_LABELS))
     if unknown:
         raise ValueError(f"unknown variants {unknown}")
@@ -70,8 +102,13 @@ def ablation_table(tables: Mapping[str, pd.DataFrame], region: str = "face") -> 
         df = df[df["region"] == region]
         if df.empty:
             raise ValueError(f"variant {variant!r} has no rows for region {region!r}")
-        means = {c: float(df[c].mean()) for c, _, _ in ROWS}
-        rows.append({"variant": variant, "scans": int(df["scan"].nunique()), **means})
+        row = {"variant": variant, "scans": int(df["scan"].nunique())}
+        row |= {c: float(df[c].mean()) for c, _, _ in ROWS}
+        if correspondence is not None:
+            row["correspondence_mm"] = float(correspondence[variant]["cross"]["median"])
+        if transfer is not None:
+            row |= transfer_medians(transfer[variant])
+        rows.append(row)
     return pd.DataFrame(rows)
 
 
@@ -79,11 +116,19 @@ def ablation_markdown(table: pd.DataFrame) -> str:
     """The supplementary's layout: metrics as rows, variants as columns, best in bold."""
     head = ["", *[VARIANT_LABELS[v] for v in table["variant"]]]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for col, label, lower in ROWS:
+    for col, label, lower in ROWS + TRUTH_ROWS:
+        if col not in table or table[col].isna().all():
+            continue
         values = table[col].to_numpy()
         best = int(np.nanargmin(values) if lower else np.nanargmax(values))
         cells = [f"**{v:.4f}**" if i == best else f"{v:.4f}" for i, v in enumerate(values)]
         lines.append("| " + " | ".join([label + (" ↓" if lower else " ↑"), *cells]) + " |")
     n = int(table["scans"].max())
     lines += ["", f"Face region, mean over {n} test scans (F-score at 0.01 model units)."]
+    if any(c in table for c, _, _ in TRUTH_ROWS):
+        lines += [
+            "Correspondence: median error (mm) of the dense correspondences between the test",
+            "fits (face region) against the generator's truth; landmark transfer: median error",
+            "(mm) of the landmarks carried from one fit to the other test scans.",
+        ]
     return "\n".join(lines) + "\n"

@@ -4,7 +4,13 @@ import pandas as pd
 import pytest
 from workflow_utils import copy_project, planned_jobs
 
-from i3dmm.ablation import ablation_markdown, ablation_table, merge_config, variant_section
+from i3dmm.ablation import (
+    ablation_markdown,
+    ablation_table,
+    merge_config,
+    transfer_medians,
+    variant_section,
+)
 
 VARIANTS = {
     "uniform_sampling": {"sampling": {"landmark_ratio": 0.0}},
@@ -63,6 +69,28 @@ def test_table_means_face_region_and_bolds_the_best():
         ablation_table({"other": tables["i3dmm"]})
 
 
+def test_truth_rows_take_medians_without_the_identity_transfer():
+    transfer = pd.DataFrame(
+        {
+            "source": ["a", "a", "a", "a", "a"],
+            "scan": ["a", "b", "b", "b", "c"],
+            "landmark": ["nose_tip", "nose_tip", "chin", "left_ear_top", "left_ear_top"],
+            "error_mm": [100.0, 2.0, 4.0, 5.0, float("nan")],
+        }
+    )
+    assert transfer_medians(transfer) == {"face_transfer_mm": 3.0, "ear_transfer_mm": 5.0}
+    tables = {"i3dmm": _metrics("a", 1.0, 0.06), "sequential": _metrics("a", 1.0, 0.06)}
+    corr = {"i3dmm": {"cross": {"median": 3.0}}, "sequential": {"cross": {"median": 4.0}}}
+    table = ablation_table(tables, correspondence=corr, transfer=dict.fromkeys(tables, transfer))
+    assert list(table["correspondence_mm"]) == [4.0, 3.0]
+    md = ablation_markdown(table)
+    assert "| Correspondence (mm) ↓ | 4.0000 | **3.0000** |" in md
+    assert "Ear landmark transfer (mm)" in md
+    assert "Correspondence" not in ablation_markdown(ablation_table(tables))
+    with pytest.raises(ValueError, match="correspondence must cover"):
+        ablation_table(tables, correspondence={"i3dmm": corr["i3dmm"]})
+
+
 def _demo_sheet(tmp):
     rows = []
     for s in ("a", "b"):
@@ -104,3 +132,16 @@ def test_default_profile_parses_and_plans_the_same_jobs(tmp_path):
     _demo_sheet(tmp_path)
     local = planned_jobs(tmp_path, "--workflow-profile", "workflow/profiles/default", "ablations")
     assert local and local == planned_jobs(tmp_path, "ablations")
+
+
+def test_with_generator_truth_each_variant_also_gets_correspondences(tmp_path):
+    copy_project(tmp_path, "data/scans.tsv")
+    _demo_sheet(tmp_path)
+    truth = tmp_path / "results/synth/truth"
+    truth.mkdir(parents=True)
+    for scan in ("a_test", "b_test"):
+        for ext in ("npz", "json"):
+            (truth / f"{scan}.{ext}").write_text("")
+    jobs = planned_jobs(tmp_path, "ablations")
+    assert jobs["correspondence_ablation"] == 3 and jobs["annotation_ablation"] == 3
+    assert jobs["apps_correspondence"] == 1 and jobs["apps_annotation"] == 1  # full model

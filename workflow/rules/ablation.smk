@@ -94,12 +94,52 @@ use rule metrics as metrics_ablation with:
         method="i3dmm",
 
 
+use rule apps_correspondence as correspondence_ablation with:
+    input:
+        unpack(lambda wc: ablation_apps_files(wc.variant, "npz")),
+        code=APPS_CODE,
+    output:
+        table="results/ablations/{variant}/correspondence/correspondence.csv",
+        png="results/ablations/{variant}/correspondence/errors.png",
+        summary="results/ablations/{variant}/correspondence/summary.json",
+    log:
+        "logs/ablations/{variant}/correspondence.log",
+    benchmark:
+        "benchmarks/ablations/{variant}/correspondence.tsv"
+    wildcard_constraints:
+        variant=ablation_regex(),
+
+
+use rule apps_annotation as annotation_ablation with:
+    input:
+        unpack(lambda wc: ablation_apps_files(wc.variant, "json")),
+        code=APPS_CODE,
+    output:
+        meshes=[f"results/ablations/{{variant}}/annotation/{s}.ply" for s in TEST_SCANS],
+        png="results/ablations/{variant}/annotation/annotation.png",
+        table="results/ablations/{variant}/annotation/landmark_transfer.csv",
+    log:
+        "logs/ablations/{variant}/annotation.log",
+    benchmark:
+        "benchmarks/ablations/{variant}/annotation.tsv"
+    wildcard_constraints:
+        variant=ablation_regex(),
+
+
 rule ablation_table:
     """results/tables/ablation.{csv,md,png}: face-region means per variant, and renders."""
     input:
         metrics=ablation_metric_files(),
         heads=expand("results/preprocessed/{scan}/head.ply", scan=TEST_SCANS),
         meshes=ablation_meshes(),
+        correspondence=ablation_truth_files(
+            "results/apps/correspondence/summary.json",
+            "results/ablations/{variant}/correspondence/summary.json",
+        ),
+        transfer=ablation_truth_files(
+            "results/tables/landmark_transfer.csv",
+            "results/ablations/{variant}/annotation/landmark_transfer.csv",
+        ),
         code=lib("ablation", "tables", "render", "io"),
     output:
         csv=report(

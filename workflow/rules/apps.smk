@@ -54,7 +54,7 @@ rule apps_correspondence:
     input:
         **apps_scan_files(TEST_SCANS),
         model="results/model/model.pt",
-        truth=[apps_truth(f"{s}.npz") for s in TEST_SCANS],
+        truth=apps_truth_files("npz"),
         code=APPS_CODE,
     output:
         table=report(
@@ -91,11 +91,7 @@ rule apps_annotation:
     input:
         **apps_scan_files(TEST_SCANS),
         model="results/model/model.pt",
-        truth=(
-            [apps_truth(f"{s}.json") for s in TEST_SCANS]
-            if apps_config().truth
-            else []
-        ),
+        truth=apps_truth_files("json"),
         code=APPS_CODE,
     output:
         meshes=[f"results/apps/annotation/{s}.ply" for s in TEST_SCANS],

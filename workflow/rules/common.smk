@@ -201,11 +201,26 @@ def apps_truth(name):
     return f"{apps_config().truth}/{name}"
 
 
-def apps_scan_files(scans):
+def apps_has_truth():
+    """Generator truth for every test scan (>= 2): enables the correspondence evaluation and
+    the landmark transfer errors. Real scans have none (or set apps.truth to "")."""
+    return (
+        bool(apps_config().truth)
+        and len(TEST_SCANS) >= 2
+        and all(os.path.exists(apps_truth(f"{s}.npz")) for s in TEST_SCANS)
+    )
+
+
+def apps_truth_files(ext):
+    """The test scans' truth files (``ext`` npz or json), or none without truth."""
+    return [apps_truth(f"{s}.{ext}") for s in TEST_SCANS] if apps_has_truth() else []
+
+
+def apps_scan_files(scans, fits="results/fits"):
     """Per-scan inputs of the correspondence and annotation rules (flat lists by kind)."""
     return {
-        "latents": [f"results/fits/{s}/latents.pt" for s in scans],
-        "meshes": [f"results/fits/{s}/mesh.ply" for s in scans],
+        "latents": [f"{fits}/{s}/latents.pt" for s in scans],
+        "meshes": [f"{fits}/{s}/mesh.ply" for s in scans],
         "transforms": [f"results/preprocessed/{s}/transform.json" for s in scans],
         "landmarks": [f"results/preprocessed/{s}/landmarks.json" for s in scans],
         "raw": [SHEET.loc[s, "mesh"] for s in scans],
@@ -242,7 +257,7 @@ def apps_targets():
         "results/apps/samples/samples.png",
         "results/apps/annotation/annotation.png",
     ]
-    if cfg.truth and len(TEST_SCANS) >= 2:
+    if apps_has_truth():
         targets.append("results/tables/correspondence.csv")
     if apps_completion_enabled():
         targets += [f"results/apps/completion/{s}.png" for s in apps_completion_scans()]
@@ -287,6 +302,22 @@ def ablation_meshes():
         for v in ABLATION_VARIANTS
         for s in TEST_SCANS
     ]
+
+
+def ablation_apps_files(variant, truth_ext):
+    """Inputs of a variant's correspondence (truth npz) or annotation (truth json) job."""
+    files = apps_scan_files(TEST_SCANS, f"results/ablations/{variant}/fits")
+    files["model"] = f"results/ablations/{variant}/model/model.pt"
+    files["truth"] = apps_truth_files(truth_ext)
+    return files
+
+
+def ablation_truth_files(full, variant):
+    """One file per variant (the full model first), e.g. correspondence summaries; none
+    without the generator's truth."""
+    if not apps_has_truth():
+        return []
+    return [full] + [variant.format(variant=v) for v in ABLATION_VARIANTS]
 
 
 def ablation_targets():

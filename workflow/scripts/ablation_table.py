@@ -13,7 +13,12 @@ variants, scans = snakemake.params.variants, snakemake.params.scans
 paths = np.array(snakemake.input.metrics).reshape(len(variants), len(scans))
 grouped = zip(variants, paths, strict=True)
 tables = {v: pd.concat([io.read_table(f) for f in files]) for v, files in grouped}
-table = ablation_table(tables)
+inp = snakemake.input
+extra = {}
+if inp.correspondence:  # generator truth: correspondence and landmark transfer rows
+    extra["correspondence"] = dict(zip(variants, map(io.read_json, inp.correspondence)))
+    extra["transfer"] = dict(zip(variants, map(io.read_table, inp.transfer)))
+table = ablation_table(tables, **extra)
 io.write_table(snakemake.output.csv, table)
 io.write_text(snakemake.output.md, ablation_markdown(table))
 meshes = np.array(snakemake.input.meshes).reshape(len(variants), len(scans))
