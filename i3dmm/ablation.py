@@ -132,3 +132,46 @@ def ablation_markdown(table: pd.DataFrame) -> str:
             "(mm) of the landmarks carried from one fit to the other test scans.",
         ]
     return "\n".join(lines) + "\n"
+
+
+def run_ablation_table(
+    variants: list[str],
+    scans: list[str],
+    metric_paths: list,
+    heads: list,
+    meshes: list,
+    correspondence_paths: list,
+    transfer_paths: list,
+    out_csv,
+    out_md,
+    out_png,
+    size: int,
+) -> pd.DataFrame:
+    """What the ``ablation_table`` rule does: read the per-variant metric tables (variant-major,
+    ``len(variants) * len(scans)``), the optional truth summaries (one per variant, or none),
+    write the table (CSV, markdown) and the side-by-side figure of the test scans' fits."""
+    from i3dmm import io
+    from i3dmm.tables import comparison_image
+
+    paths = np.array(metric_paths, dtype=object).reshape(len(variants), len(scans))
+    tables = {
+        v: pd.concat([io.read_table(f) for f in row])
+        for v, row in zip(variants, paths, strict=True)
+    }
+    extra = {}
+    if correspondence_paths:
+        extra["correspondence"] = dict(
+            zip(variants, map(io.read_json, correspondence_paths), strict=True)
+        )
+        extra["transfer"] = dict(zip(variants, map(io.read_table, transfer_paths), strict=True))
+    table = ablation_table(tables, **extra)
+    io.write_table(out_csv, table)
+    io.write_text(out_md, ablation_markdown(table))
+    fits = np.array(meshes, dtype=object).reshape(len(variants), len(scans))
+    rows = []
+    for j, (scan, head) in enumerate(zip(scans, heads, strict=True)):
+        tiles = [(f"scan {scan}", io.load_mesh(head))]
+        tiles += [(VARIANT_LABELS[v], io.load_mesh(fits[i, j])) for i, v in enumerate(variants)]
+        rows.append(comparison_image(tiles, size))
+    io.write_image(out_png, np.concatenate(rows, axis=0))
+    return table
