@@ -388,7 +388,7 @@ def icp(source: FacePatch, target: FacePatch, cfg: AlignConfig) -> tuple[np.ndar
     moved = apply(C, source.points[pairs[:, 0]])
     r = np.einsum("kd,kd->k", moved - target.points[pairs[:, 1]], target.normals[pairs[:, 1]])
     rms = math.sqrt(float(np.mean(r**2)))
-    return C, len(r) / max(rms, 0.05) ** 2
+    return C, len(r) / max(rms, 0.05) ** 2  # floor: an exact copy is not infinitely better
 
 
 def refine_pairwise(
@@ -415,6 +415,12 @@ def refine_pairwise(
     return T, conf
 
 
+def _weights(confidence: np.ndarray, cfg: AlignConfig) -> np.ndarray:
+    """ICP confidences -> synchronisation weights (max 1, to ``cfg.refine_weight_power``)."""
+    c = np.asarray(confidence, dtype=np.float64)
+    return (c / max(c.max(), 1e-12)) ** cfg.refine_weight_power
+
+
 def align_scans(faces: np.ndarray, patches: list[FacePatch] | None, cfg: AlignConfig) -> Alignment:
     """The alignment of the training scans: landmark synchronisation (:func:`align_faces`),
     then, with ``cfg.refine == "icp"``, pairwise ICP on the rigid face patches (scan
@@ -425,8 +431,8 @@ def align_scans(faces: np.ndarray, patches: list[FacePatch] | None, cfg: AlignCo
     if patches is None or len(patches) != len(al.transforms):
         raise ValueError("refine='icp' needs one face patch per scan")
     T, conf = refine_pairwise(al.transforms, patches, cfg)
-    w = (conf / max(conf.max(), 1e-12)) ** cfg.refine_weight_power
-    return _gauged(synchronise(T, w), np.asarray(faces, dtype=np.float64)[:, :8], cfg)
+    face = np.asarray(faces, dtype=np.float64)[:, :8]
+    return _gauged(synchronise(T, _weights(conf, cfg)), face, cfg)
 
 
 def refine_register(
@@ -445,8 +451,7 @@ def refine_register(
     w = np.array([c for _, c in fits])
     if not w.max() > 0:
         raise ValueError("no training face patch overlaps this scan's face (refine_max_dist_mm)")
-    w = (w / max(w.max(), 1e-12)) ** cfg.refine_weight_power
-    C = np.average([C for C, _ in fits], axis=0, weights=w)
+    C = np.average([C for C, _ in fits], axis=0, weights=_weights(w, cfg))
     return rigid(project_so3(C[:3, :3]), C[:3, 3]) @ T
 
 
