@@ -280,12 +280,20 @@ def draw_points(
 
 
 def put_label(img: np.ndarray, text: str, color: tuple = (0, 0, 0)) -> np.ndarray:
-    """A copy of the uint8 image with ``text`` written in its top-left corner."""
+    """A copy of the uint8 image with ``text`` written in its top-left corner, wrapped at
+    spaces where a line would be wider than the image."""
     from PIL import Image, ImageDraw
 
     pil = Image.fromarray(to_uint8(img))
     draw = ImageDraw.Draw(pil)
-    draw.text((4, 2), text, fill=tuple(int(c) for c in color))
+    lines = [""]
+    for word in text.split(" "):
+        trial = f"{lines[-1]} {word}" if lines[-1] else word
+        if lines[-1] and draw.textlength(trial) > pil.width - 8:
+            lines.append(word)
+        else:
+            lines[-1] = trial
+    draw.multiline_text((4, 2), "\n".join(lines), fill=tuple(int(c) for c in color))
     return np.asarray(pil)
 
 

@@ -157,3 +157,15 @@ def test_front_camera_faces_the_face_3d_landmarks():
     lm2 = RawLandmarks("mm", None, np.zeros((8, 2)), "x.png", cam0, np.full((8, 3), np.nan))
     cam2 = front_camera(head, lm2, 64, 80)
     assert np.allclose(cam2.project(face), (cam0.project(face) - [63.5, 79.5]) / 2 + [31.5, 39.5])
+
+
+def test_long_labels_wrap_inside_the_image():
+    from i3dmm.render import put_label
+
+    blank = np.full((80, 120, 3), 255, dtype=np.uint8)
+    ink = put_label(blank, "Independently trained color and geometry").min(axis=2) < 128
+    rows, cols = np.nonzero(ink)
+    assert cols.max() < 120 - 2  # nothing cut at the right edge
+    assert rows.max() - rows.min() > 15  # more than one line
+    short = put_label(blank, "i3DMM").min(axis=2) < 128
+    assert np.ptp(np.nonzero(short)[0]) < 12  # one line
