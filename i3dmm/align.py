@@ -121,6 +121,12 @@ def apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.asarray(points, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
 
 
+def rms_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """RMS distance between corresponding points: (..., K, 3) and (..., K, 3) -> (...)."""
+    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    return np.sqrt((d**2).sum(axis=-1).mean(axis=-1))
+
+
 def rigid(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """(3, 3) rotation and (3,) translation -> (4, 4)."""
     T = np.eye(4)
@@ -303,8 +309,7 @@ def _gauged(A: np.ndarray, face: np.ndarray, cfg: AlignConfig) -> Alignment:
     A = np.einsum("ab,nbc->nac", G, A)
     aligned = np.stack([apply(A[i], face[i]) for i in range(len(face))])
     mean = aligned.mean(axis=0)
-    res = np.sqrt(((aligned - mean) ** 2).sum(axis=2).mean(axis=1))
-    return Alignment(transforms=A, mean_face=mean, residual_mm=res)
+    return Alignment(transforms=A, mean_face=mean, residual_mm=rms_distance(aligned, mean))
 
 
 @dataclass(frozen=True)
@@ -464,8 +469,7 @@ def register_face(face: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, float
     mean = np.asarray(mean, dtype=np.float64)
     both = np.isfinite(face).all(axis=1) & np.isfinite(mean).all(axis=1)
     T = procrustes(face[both], mean[both])
-    d = apply(T, face[:8]) - mean[:8]
-    return T, float(np.sqrt((d**2).sum(axis=1).mean()))
+    return T, float(rms_distance(apply(T, face[:8]), mean[:8]))
 
 
 def relative_error(

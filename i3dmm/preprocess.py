@@ -26,6 +26,7 @@ from i3dmm.align import (
     refine_register,
     register_face,
     rigid_face_patch,
+    rms_distance,
 )
 from i3dmm.closing import CloseConfig, close_head
 from i3dmm.contract import ALL_LANDMARKS, UNITS_TO_MM, ScanError
@@ -132,11 +133,12 @@ def _face_patch(scan: str, mesh, lm_mm: np.ndarray, unit_mm: float, cfg: AlignCo
 
 def _write_patches(path: PathLike, scans: list[str], patches: list[FacePatch | None]) -> None:
     """The training scans' face patches (canonical mm) for the registration of test scans."""
-    have = [p for p in patches if p is not None]
+    kept = [(s, p) for s, p in zip(scans, patches, strict=True) if p is not None]
+    have = [p for _, p in kept]
     sizes = [len(p.points) for p in have]
     io.write_npz(
         path,
-        scans=np.array(scans if have else [], dtype=str),
+        scans=np.array([s for s, _ in kept], dtype=str),
         offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
         points=np.concatenate([p.points for p in have]) if have else np.zeros((0, 3)),
         normals=np.concatenate([p.normals for p in have]) if have else np.zeros((0, 3)),
@@ -232,13 +234,13 @@ def run_register(
     mean = np.array(summary["mean_landmarks"], dtype=float)
     lm, unit_mm = read_lifted(scan, lifted_path)
     T, res = register_face(lm if cfg.use_ears else lm[:8], mean if cfg.use_ears else mean[:8])
-    patch = _face_patch(scan, io.load_mesh(cropped_path, scan), lm, unit_mm, cfg)
-    if patch is not None:
+    if cfg.refine != "none":
+        patch = _face_patch(scan, io.load_mesh(cropped_path, scan), lm, unit_mm, cfg)
         try:
             T = refine_register(T, patch, _read_patches(patches_path), cfg)
         except ValueError as exc:
             raise ScanError(scan, f"alignment refinement: {exc}") from exc
-        res = float(np.sqrt(((apply(T, lm[:8]) - mean[:8]) ** 2).sum(axis=1).mean()))
+        res = float(rms_distance(apply(T, lm[:8]), mean[:8]))
     kept = _write_record(out, _record(scan, T, unit_mm, summary["mm_per_unit"]), lm / unit_mm, cfg)
     log.info("%s: registered, residual %.3f mm%s", scan, res, " (kept previous)" if kept else "")
     return res

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from i3dmm.align import rms_distance
 from i3dmm.contract import Camera
 
 
@@ -98,8 +99,7 @@ def grid(images: list[np.ndarray], labels: list[str], cols: int = 6) -> np.ndarr
 def landmark_residual_mm(model_landmarks: np.ndarray, mean_mm: np.ndarray, mm_per_unit: float):
     """RMS distance (mm) of a scan's 8 face landmarks (model frame) to the mean face (mm)."""
     lm = np.asarray(model_landmarks, dtype=np.float64)[:8] * mm_per_unit
-    mean = np.asarray(mean_mm, dtype=np.float64)[:8]
-    return float(np.sqrt(((lm - mean) ** 2).sum(axis=1).mean()))
+    return float(rms_distance(lm, np.asarray(mean_mm, dtype=np.float64)[:8]))
 
 
 def qa_table(rows: list[dict]) -> pd.DataFrame:

@@ -135,7 +135,7 @@ rule qa_render:
     input:
         head="results/preprocessed/{scan}/head.ply",
         landmarks="results/preprocessed/{scan}/landmarks.json",
-        code=lib("qa", "render", "io", "preprocess"),
+        code=lib("qa", "align", "render", "io", "preprocess"),
     output:
         "results/qa/preprocess/{scan}.png",
     log:
@@ -155,7 +155,7 @@ rule qa_preprocess:
         landmarks=expand("results/preprocessed/{scan}/landmarks.json", scan=ALL_SCANS),
         renders=expand("results/qa/preprocess/{scan}.png", scan=ALL_SCANS),
         summary="results/align/summary.json",
-        code=lib("qa", "io", "preprocess"),
+        code=lib("qa", "align", "io", "preprocess"),
     output:
         grid="results/qa/preprocess_grid.png",
         table="results/qa/preprocess.tsv",
