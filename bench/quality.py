@@ -35,6 +35,7 @@ from i3dmm.synthetic.ict import IctSetConfig, skin_model, write_ict_set
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data" / "ict-facekit"
+DEMO_CONFIG = ROOT / "config" / "config.yaml"
 SIZES = {
     "demo": IctSetConfig(),
     "tiny": IctSetConfig(
@@ -62,8 +63,10 @@ def merge(base: dict, over: dict) -> dict:
 
 
 def project_config(config: Path, size: str) -> dict:
-    """The run's config: ``config`` (+ tests/tiny.yaml for ``tiny``), scans and truth in ict/."""
-    cfg = yaml.safe_load(config.read_text())
+    """The run's config: config/config.yaml with ``config`` merged over it (an overlay such as
+    config/cpu.yaml, or a complete file), + tests/tiny.yaml for ``tiny``; scans and truth in
+    ict/."""
+    cfg = merge(yaml.safe_load(DEMO_CONFIG.read_text()), yaml.safe_load(config.read_text()))
     if size == "tiny":
         tiny = yaml.safe_load((ROOT / "tests" / "tiny.yaml").read_text())
         cfg = merge(cfg, {k: v for k, v in tiny.items() if k != "synth"})
@@ -146,7 +149,7 @@ def table(res: dict) -> str:
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--size", choices=sorted(SIZES), default="demo")
-    p.add_argument("--config", type=Path, default=ROOT / "config" / "config.yaml")
+    p.add_argument("--config", type=Path, default=DEMO_CONFIG)
     p.add_argument(
         "--out", type=Path, default=None, help="project folder (default results/quality-SIZE)"
     )

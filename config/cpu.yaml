@@ -1,279 +1,29 @@
-# CPU-hour configuration: about an hour of training on 2 CPU cores (the demo, config.yaml, trains
-# ~7 min; config/paper.yaml holds the paper's sizes). Compared with the demo: the paper's 500k
-# samples per scan, a deeper DeformNet, 8x the training points (8 x 4096 per step, 4x the
-# epochs), 2.5x the fitting iterations at 2x the samples, 256^3 extraction.
-# Use with `snakemake --configfile config/cpu.yaml ...` (or bench/quality.py --config).
-# Every stage reads only its own section. Paths are relative to the working directory.
+# CPU-hour configuration: about an hour of training on 2 CPU cores for ~40 training scans.
+# An overlay on config/config.yaml (the demo, ~7 min of training): only what differs is here.
+#   snakemake --cores 2 --configfile config/cpu.yaml ...
+#   .venv/bin/python bench/quality.py --config config/cpu.yaml
+# Measured on the ICT-FaceKit benchmark: config/README.md.
 
-# The scan sheet (TSV, see config/README.md). The demo generates it with `snakemake synth`.
-scans: results/synth/scans.tsv
-
-# Synthetic raw scans (i3dmm.synthetic): only used by the `synth` rule.
-synth:
-  out: results/synth
-  seed: 0
-  # Subjects: training ids s01.., then the unseen test subjects.
-  n_train_subjects: 6
-  n_test_subjects: 2
-  # Expressions of each training subject in its own hairstyle (first = the neutral one), and
-  # of the test subjects (never seen in training).
-  train_expressions: [neutral, mouth_open, smile, frown]
-  test_expressions: [surprise, pucker]
-  # Extra neutral scans of every training subject in these hairstyles.
-  extra_hairstyles: [cap1, cap2]
-  # Every 3rd subject has long hair; odd short-haired training subjects get a neutral long scan.
-  long_every: 3
-  extra_long: true
-  # Mesh and image sizes: vertices per scan (+-10%), texture side, front photo (a rig's
-  # front camera is several megapixels; at 1 px detector noise this sets the landmark accuracy).
-  vertices: 30000
-  texture_size: 1024
-  image_width: 1024
-  image_height: 1280
-  # Surface noise (mm, along the normal) on skin and in hair.
-  noise_mm: 0.25
-  hair_noise_mm: 1.2
-  # Random rigid pose of each raw scan.
-  max_rotation_deg: 30.0
-  max_translation_mm: 100.0
-  # Landmark noise: 2D detections (px per coordinate) and 3D annotations (mm).
-  face_2d_noise_px: 1.0
-  landmark_noise_mm: 1.0
-  # Fractions of scans in centimetres, with face_3d instead of face_2d, with nothing (detect).
-  cm_fraction: 0.1
-  face_3d_fraction: 0.1
-  detect_fraction: 0.0
-  # Up to this many small disconnected debris pieces per scan.
-  debris: 4
-
-# Landmark lifting and detection.
-landmarks:
-  # Plausible distance (mm) between the outer eye corners; outside it the scan's 'units' are
-  # wrong or it is not a head.
-  eye_span_mm: [40.0, 160.0]
-  # Plausible bounding-box diagonal (mm) of a raw scan (head, neck and shoulders).
-  mesh_size_mm: [120.0, 2500.0]
-  # Face landmarks whose 2nd singular value is below this fraction of the 1st are collinear.
-  collinear_tol: 0.05
-  # Upsampling steps of dlib's face detector (only for scans without face_2d/face_3d).
-  detector_upsample: 1
-
-# Cropping, rigid alignment, hole closing, normalisation.
-preprocess:
-  crop:
-    # Keep connected pieces with >= this fraction of the largest one's faces (1.0: largest).
-    min_piece_fraction: 1.0
-    # Fewer vertices than this after cropping is an error.
-    min_vertices: 500
-  align:
-    # Model origin = centroid of the mean face's 8 landmarks + this offset (mm; x left, y up,
-    # z forward), near the centre of the head.
-    origin_offset_mm: [0.0, -10.0, -85.0]
-    # Also use the ear landmarks (where visible in both scans of a pair) in the pairwise
-    # Procrustes problems (paper: face only). On the 42-scan demo set it lowers the median
-    # same-head error from 0.62 to 0.54 deg.
-    use_ears: true
-    # Rotation about x (degrees) from the eye/mouth frame to the head's longitudinal axis.
-    pitch_deg: 0.0
-    # Millimetres per model unit; null = computed from the training heads (rounded up).
-    mm_per_unit: null
-    # Free space kept inside [-1, 1]^3 when mm_per_unit is computed, and its rounding step.
-    cube_margin: 0.05
-    scale_step_mm: 10.0
-    # A scan keeps its previous transform (and close does not re-run) unless its landmarks
-    # moved more than tol_mm or its rotation more than tol_deg. Adding one training scan to the
-    # demo set moves the others by <= 0.1 mm / 0.05 deg (through the mean face).
-    tol_mm: 0.2
-    tol_deg: 0.1
-    # Refinement after the landmark alignment (an addition to the paper, which aligns by
-    # landmarks only): "icp" = robust point-to-plane ICP between every pair of scans on the
-    # rigid face (a ball of refine_radius x eye-chin distance around the eyes and nose,
-    # refine_depth of it behind), re-synchronised with weights (confidence^power); test scans
-    # are refined against every training scan. "none" = landmarks only. On the demo set it
-    # takes the same-head error from median 0.33 / max 1.33 deg to 0.13 / 0.34 deg.
-    refine: icp
-    refine_radius: 0.45
-    refine_depth: 0.2
-    refine_voxel_mm: 2.0
-    refine_kernel_mm: 2.0
-    refine_max_dist_mm: 6.0
-    refine_iterations: 30
-    refine_weight_power: 2.0
-  close:
-    # The flat neck patch lies this far (mm) below the lowest vertex.
-    patch_drop_mm: 0.5
-    # Vertices closer than this (mm) are merged (texture seams) before closing.
-    merge_tol_mm: 1.0e-4
-  qa:
-    # Pixel size of each QA view (front, side) and columns of the QA grid.
-    size: 160
-    cols: 6
-
-# SDF + colour samples.
+# The paper's 500k SDF samples per scan (the demo: 200k).
 sampling:
-  # Samples per scan (paper 500000). Groups: uniform surface, landmark region, cube.
   num_samples: 500000
-  # Landmark-region : uniform surface samples (paper 1 : 3 -> 3.0; 0 = "uniform sampling" ablation).
-  landmark_ratio: 3.0
-  # Sphere radius (model units) around the eye centres, nose tip and mouth centre.
-  landmark_radius: 0.15
-  # Also spheres at the ear centres (official code does; the paper names eyes, nose, mouth).
-  ear_spheres: false
-  # Gaussian noise std x bounding-box diagonal (paper 0.005) ...
-  noise_std: 0.005
-  # ... and a second, wider level for wide_fraction of the surface samples (official code).
-  noise_std_wide: 0.02
-  wide_fraction: 0.5
-  # Share of samples uniform in the cube [-cube_half_size, cube_half_size]^3 (official: 0.06).
-  cube_fraction: 0.06
-  cube_half_size: 1.0
-  # Inside/outside: one ray per point; this many (odd) vote where it disagrees with the closest
-  # face's side (1 = one ray only).
-  sign_rays: 3
-  # Refuse heads that are not watertight (the sign is undefined there).
-  require_watertight: true
-  # Base seed; each scan's generator is seeded from (seed, blake2b(scan id)).
-  seed: 0
 
-# Networks and latents: the demo's widths with the paper's DeformNet depth (8 layers, codes
-# again at layer 4); ~3.7M weights; paper.yaml has the paper's (~17.8M).
-model:
-  n_frequencies: 6  # NeRF encoding: x and sin/cos(2^k x), k < 6
-  ref_hidden: [256, 256, 256]  # RefNet f_r(x) -> SDF
-  deform_hidden: [512, 512, 512, 512, 512, 512, 512, 512]  # DeformNet f_s(x, z_geo) -> delta
-  deform_latent_in: [4]  # hidden layers that get [z_geo, encoding] again (DeepSDF style)
-  color_hidden: [512, 512, 512, 512, 512, 512]  # ColorNet f_c(x + delta, z_col) -> RGB
-  color_latent_in: [3]
-  geo_id_dim: 64  # latent sizes: z_geo = (geoId, geoEx, geoH), z_col = (colId, colH)
-  geo_ex_dim: 64
-  geo_h_dim: 64
-  col_id_dim: 64
-  col_h_dim: 64
-  weight_norm: true
-  ref_tanh: true
-  latent_init_std: 0.051
-
-# Training: sized for ~1 hour on 2 CPU cores (bf16 autocast) with ~40 training scans
-# (5 steps per epoch: 4,000 steps of 8 x 4,096 points, 8x the demo's points).
+# 8x the demo's training points: 4x the epochs at 2x the points per scan, the learning-rate
+# halvings at the same fractions of the run, 2.5x the RefNet pretraining.
 train:
-  seed: 0
-  epochs: 800  # one epoch visits every training scan once
-  scans_per_batch: 8  # K
-  samples_per_scan: 4096  # S
-  lr_net: 0.0005  # DeformNet + ColorNet
-  lr_latent: 0.001  # latent tables + learnable ear points
-  lr_ref: 0.0001  # RefNet during joint training
-  lr_interval: 320  # multiply all rates by lr_factor every lr_interval epochs
-  lr_factor: 0.5
-  pretrain_steps: 500  # RefNet alone on one mouth-open training scan
-  pretrain_samples: 16384
-  pretrain_lr: 0.0005
-  pretrain_scan: ""  # "" = first training scan with pretrain_expression
-  pretrain_expression: mouth_open
-  checkpoint_every: 50  # resume checkpoint results/model/resume/last.pt
+  epochs: 800
+  samples_per_scan: 4096
+  lr_interval: 320
+  pretrain_steps: 500
+  checkpoint_every: 50
   latent_ramp_epochs: 200
-  latent_per_sample: true
-  code_bound: 1.0
-  precision: auto  # bf16 autocast with fp32 master weights; fp32 = off
-  threads: 0  # 0 = the rule's threads
-  processes: 1  # > 1: torchrun DDP (gloo on CPU, NCCL on CUDA)
-  loss: {sdf: 1.0, color: 0.25, landmark: 1.0, deform: 0.0001, latent: 0.0001, clamp: 0.1}
 
-# Fitting test scans: Adam on z_geo, z_col with the network frozen (i3dmm.fit).
+# 2.5x the fitting iterations at 2x the samples, the learning rate scaled back with them.
 fit:
-  # Iterations per restart and samples drawn per iteration (official code: 800 x 16384).
   iterations: 200
   samples_per_step: 4096
-  # Learning rate, multiplied once by lr_decay at lr_decay_at of the iterations (official:
-  # 5e-3 for 800 iterations, x0.1 at one half; 4x fewer iterations here, so 4x the rate).
   lr: 2.0e-2
-  lr_decay: 0.1
-  lr_decay_at: 0.5
-  # Fits from perturbed starts (the first at the mean training codes); the best is kept.
-  restarts: 1
-  restart_std: 0.01
-  # Fixed subset of samples on which restarts and starts are compared.
-  eval_samples: 8192
-  # Start: "mean" training codes, or "hairstyle": the mean codes with each trained hairstyle's
-  # geo_h/col_h rows tried too (one forward pass each), the lowest loss kept.
-  init: hairstyle
-  # bf16 autocast for the network passes, as in training.
-  autocast: true
-  seed: 0
 
-# Mesh extraction: coarse-to-fine marching cubes (i3dmm.extract).
+# The paper's extraction grid: 1.7 mm cells at this frame's 220 mm per unit.
 extract:
-  # Grid cells per axis over [-bound, bound]^3 (paper: 256) and of the first, dense level.
   resolution: 256
-  coarse_resolution: 32
-  bound: 1.0
-  # Refine cells whose corners come within band cell diagonals of the zero level (>= 1).
-  band: 1.5
-  # Distance beyond which the network's SDF is not metric (the training clamp; 0 = exact SDF).
-  sdf_clamp: 0.1
-  # Points per network call, and bf16 autocast.
-  batch_points: 65536
-  autocast: true
-
-# Metrics and tables: Chamfer, F-score, colour; baselines (i3dmm.metrics, baselines).
-evaluate:
-  # Points sampled on each surface (paper: 150000) and their seed.
-  points: 30000
-  seed: 0
-  # F-score thresholds: normalised model units (paper: 0.01), then two in millimetres.
-  fscore_threshold: 0.01
-  fscore_mm: [1.0, 2.5]
-  # Face region: within face_radius x (eye-chin distance) of the face landmarks' centroid and at
-  # most face_depth x (eye-chin distance) behind it; the mouth interior (within mouth_radius x
-  # mouth width of the mouth centre and more than mouth_depth x width behind it) is left out.
-  face_radius: 0.9
-  face_depth: 0.35
-  mouth_radius: 0.6
-  mouth_depth: 0.1
-  # Points per surface used to pick the nearest training scan (baseline b).
-  nearest_points: 5000
-  # PCA baseline (c): components, ICP iterations, landmark weight w_l (supplementary: 0.1),
-  # Tikhonov weight on the coefficients, and the generator's truth folder with the template
-  # correspondences ("" = no PCA baseline, e.g. for real scans).
-  pca_components: 10
-  pca_iterations: 30
-  pca_landmark_weight: 0.1
-  pca_regularisation: 1.0e-3
-  truth: results/synth/truth
-
-# Applications: i3dmm.apps.AppsConfig documents every key.
-apps:
-  texture_pairs: []          # [[A, B], ...]: B's geometry with A's colours; [] = first two test scans
-  annotation_source: ""      # fit carrying the one-shot annotation; "" = first test scan
-  edit_scan: ""              # fit edited for the figures; "" = first test scan
-  edits: ["geo_id:0:2", "col_id:0:2", "hairstyle:long", "cap:cap1"]
-  grid_components: 2         # identity PCs per space in the components figure
-  grid_sigmas: [-2.0, 2.0]
-  n_samples: 4               # random heads (i3dmm sample -n)
-  seed: 0
-  sample_geo_id_std: 0.1     # supplementary recipe: N(0, 0.1), N(0, 0.1), N(0, 0.25)
-  sample_col_id_std: 0.1
-  sample_expression_std: 0.25
-  completion_scans: []       # [] = first test scan
-  completion_radius: 0.5     # face-only scan: samples within this radius of the nose tip (model units)
-  completion_hairstyles: [short, long, cap1, cap2]
-  completion_weight: 1.0     # hairstyle regulariser weight
-  truth: results/synth/truth # generator truth for the evaluation; "" = none
-  region: face               # correspondence evaluation region: face | head
-  max_template_gap_mm: 5.0
-  max_points: 4000
-  image_size: 64             # figure tiles (pixels)
-  distance: 4.2
-  fov_deg: 30.0
-  trace:
-    max_steps: 96
-    epsilon: 0.0005
-    step_scale: 0.9
-    gamma: 0.65
-
-# Ablation study (`snakemake ablations`): each variant overrides one switch of the
-# sections above; everything else is shared with the full model.
-ablations:
-  uniform_sampling: {sampling: {landmark_ratio: 0.0}}  # no landmark-based sampling
-  no_landmark_loss: {train: {loss: {landmark: 0.0}}}  # no pairwise landmark supervision
-  sequential: {train: {schedule: sequential}}  # geometry first, then ColorNet alone

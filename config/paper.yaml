@@ -261,8 +261,9 @@ extract:
   bound: 1.0
   # Refine cells whose corners come within band cell diagonals of the zero level (>= 1).
   band: 1.5
-  # Distance beyond which the network's SDF is not metric (the training clamp; 0 = exact SDF).
-  sdf_clamp: 0.1
+  # Distance (model units) beyond which the network's SDF is not metric; null = the clamp the
+  # model was trained with (train.clamp_mm in its frame, read from the checkpoint); 0 = exact.
+  sdf_clamp: null
   # Points per network call, and bf16 autocast.
   batch_points: 65536
   autocast: true

@@ -129,3 +129,30 @@ def test_pca_from_correspondences_keeps_only_the_head_region():
     assert np.allclose(np.linalg.norm(model.mean, axis=1), 1.0, atol=0.2)
     assert model.faces.max() < len(model.mean) and len(model.landmark_vertices) == 8
     np.testing.assert_allclose(model.color_mean, (100 + 15) / 255.0, atol=1e-9)
+
+
+def test_linear_baselines_read_the_test_heads_colours_from_its_texture_file():
+    """The PCA / linear fits see the colours the metrics score: the head's texture, not the
+    vertex colours baked at the vertices."""
+    from types import SimpleNamespace
+
+    from i3dmm.evaluate.linear import fitted_mesh
+    from i3dmm.evaluate.metrics import EvaluateConfig
+
+    head = trimesh.creation.icosphere(subdivisions=2)
+    head.visual.vertex_colors = np.tile([128, 128, 128, 255], (len(head.vertices), 1))
+    image = np.zeros((8, 8, 3), np.uint8)
+    image[:, :4] = (255, 0, 0)  # left half red, right half black
+    face_uv = np.full((len(head.faces), 3, 2), 0.25)
+    seen = {}
+
+    def fit_points(pts, pcol):
+        seen["colors"] = pcol
+        return SimpleNamespace(verts=head.vertices, colors=np.zeros((len(head.vertices), 3)))
+
+    model = SimpleNamespace(faces=head.faces)
+    cfg = EvaluateConfig(points=500)
+    fitted_mesh(model, head, cfg, fit_points, {"face_uv": face_uv, "image": image})
+    np.testing.assert_allclose(seen["colors"], np.tile([1.0, 0.0, 0.0], (500, 1)), atol=1e-6)
+    fitted_mesh(model, head, cfg, fit_points, None)  # no texture file: the vertex colours
+    np.testing.assert_allclose(seen["colors"], 128 / 255, atol=1e-6)

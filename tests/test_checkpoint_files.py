@@ -79,3 +79,31 @@ def test_numpy_values_are_saved_as_plain_data(tmp_path):
     back = io.load_torch(tmp_path / "fit.pt")
     assert torch.equal(back["z_geo"], torch.ones(3)) and back["n"] == 2.5
     assert back["names"] == ["a", "b"] and back["t"] == (1,)
+
+
+def test_extraction_uses_the_clamp_the_model_was_trained_with(tmp_path):
+    """``extract.sdf_clamp: null`` takes the checkpoint's training clamp (model units), so a
+    model trained in another frame (another clamp in units) is extracted with its own."""
+    import dataclasses
+
+    import numpy as np
+
+    from i3dmm.inference.extract import ExtractConfig, extract_mesh, with_model_clamp
+
+    sheet = pd.DataFrame({"scan": ["a"], "subject": ["s1"], "expression": ["neutral"],
+                          "hairstyle": ["short"], "split": ["train"]})  # fmt: skip
+    index = LatentIndex.from_sheet(sheet)
+    module = TrainModule(I3DMM(TINY, seed=0), LatentTables(1, 1, 4, 3, TINY), torch.zeros(1, 2, 3))
+    train = TrainConfig(loss=dataclasses.replace(LossWeights(), clamp=0.0731))
+    opt = make_optimizer(module, train)
+    ck = checkpoint_record(module, opt, 1, config_copy(TINY, train), index, [], [0.5], "a")
+    io.save_torch(tmp_path / "model.pt", ck)
+    model = load_checkpoint(tmp_path / "model.pt").model
+    assert model.trained_clamp == pytest.approx(0.0731)
+    assert with_model_clamp(ExtractConfig(), model).sdf_clamp == pytest.approx(0.0731)
+    assert with_model_clamp(ExtractConfig(sdf_clamp=0.0), model).sdf_clamp == 0.0
+    assert with_model_clamp(ExtractConfig(), I3DMM(TINY)).sdf_clamp is None  # untrained
+    ball = lambda p: np.linalg.norm(p, axis=1) - 0.5  # noqa: E731
+    with pytest.raises(ValueError, match="sdf_clamp is None"):
+        extract_mesh(ball, ExtractConfig(resolution=16, coarse_resolution=8))
+    assert len(extract_mesh(ball, ExtractConfig(resolution=16, coarse_resolution=16))[0]) > 0

@@ -22,6 +22,13 @@ def test_demo_before_synth_plans_only_the_generator(tmp_path):
     assert planned_jobs(tmp_path) == {"synth": 1, "all": 1}
 
 
+@pytest.mark.parametrize("overlay", ["cpu.yaml", "paper.yaml"])
+def test_each_shipped_config_parses_over_the_demo(tmp_path, overlay):
+    """config/cpu.yaml (an overlay) and paper.yaml pass every stage's validation."""
+    copy_project(tmp_path)
+    assert planned_jobs(tmp_path, "synth", "--configfile", f"config/{overlay}") == {"synth": 1}
+
+
 def test_bad_config_is_rejected(tmp_path):
     copy_project(tmp_path)
     out = snakemake(tmp_path, "-n", "--config", "scans=3", check=False)

@@ -31,7 +31,7 @@ import numpy as np
 
 from i3dmm.evaluate.baselines import PcaFit, PcaModel, fit_pca_model
 from i3dmm.evaluate.metrics import sample_surface
-from i3dmm.geometry.colors import vertex_colors
+from i3dmm.geometry.colors import mesh_color_source
 
 #: Grey of a model without colour, in [0, 1].
 NO_COLOR = 0.5
@@ -99,10 +99,13 @@ def fit_linear_model(
     )
 
 
-def linear_baseline(model: PcaModel, test_mesh, test_landmarks: np.ndarray, cfg):
+def linear_baseline(
+    model: PcaModel, test_mesh, test_landmarks: np.ndarray, cfg, head_texture: dict | None = None
+):
     """Baseline (d) on a test mesh (model frame); ``cfg`` an
-    :class:`~i3dmm.evaluate.metrics.EvaluateConfig`. Returns (``trimesh.Trimesh`` with vertex
-    colours, :class:`PcaFit`)."""
+    :class:`~i3dmm.evaluate.metrics.EvaluateConfig`, ``head_texture`` the head's texture file
+    (see :func:`fitted_mesh`). Returns (``trimesh.Trimesh`` with vertex colours,
+    :class:`PcaFit`)."""
     return fitted_mesh(
         model,
         test_mesh,
@@ -116,13 +119,16 @@ def linear_baseline(model: PcaModel, test_mesh, test_landmarks: np.ndarray, cfg)
             cfg.pca_landmark_weight,
             cfg.linear_regularisation,
         ),
+        head_texture,
     )
 
 
-def pca_baseline(model: PcaModel, test_mesh, test_landmarks: np.ndarray, cfg):
+def pca_baseline(
+    model: PcaModel, test_mesh, test_landmarks: np.ndarray, cfg, head_texture: dict | None = None
+):
     """Baseline (c): fit ``model`` to a test mesh (model frame) by ICP; ``cfg`` an
-    :class:`~i3dmm.evaluate.metrics.EvaluateConfig`.
-    Returns (``trimesh.Trimesh`` with vertex colours,
+    :class:`~i3dmm.evaluate.metrics.EvaluateConfig`, ``head_texture`` the head's texture file
+    (see :func:`fitted_mesh`). Returns (``trimesh.Trimesh`` with vertex colours,
     :class:`PcaFit`)."""
     return fitted_mesh(
         model,
@@ -137,16 +143,19 @@ def pca_baseline(model: PcaModel, test_mesh, test_landmarks: np.ndarray, cfg):
             cfg.pca_landmark_weight,
             cfg.pca_regularisation,
         ),
+        head_texture,
     )
 
 
-def fitted_mesh(model: PcaModel, test_mesh, cfg, fit_points):
+def fitted_mesh(model: PcaModel, test_mesh, cfg, fit_points, head_texture: dict | None = None):
     """Sample a test mesh (``cfg.points`` points with its colours, seed ``cfg.seed``), fit a
     linear model with ``fit_points(points (N, 3), colours (N, 3) | None) -> PcaFit``; returns
-    (the fit as a ``trimesh.Trimesh`` with vertex colours, the :class:`PcaFit`)."""
+    (the fit as a ``trimesh.Trimesh`` with vertex colours, the :class:`PcaFit`). The points'
+    colours come from ``head_texture`` (a preprocessed head's texture file, as the metrics read
+    it) where it has an image, else from the mesh's texture or vertex colours."""
     from i3dmm.inference.extract import colored_mesh
 
-    cols = vertex_colors(test_mesh)
+    cols = mesh_color_source(test_mesh, head_texture)
     pts, pcol = sample_surface(test_mesh.vertices, test_mesh.faces, cfg.points, cfg.seed, cols)
     fit = fit_points(pts, pcol)
     rgb = (np.clip(fit.colors, 0, 1) * 255 + 0.5).astype(np.uint8)

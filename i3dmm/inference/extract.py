@@ -19,6 +19,7 @@ the model frame and returning ``(M,)`` signed distances (negative inside).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -41,10 +42,12 @@ class ExtractConfig:
     bound: float = 1.0
     #: A cell is refined if a corner is within ``band`` cell diagonals of the zero level.
     band: float = 1.5
-    #: Distance beyond which the SDF is not metric (the training clamp t = 0.1: the network only
-    #: learns that such points are at least t away). Levels whose refinement threshold exceeds
-    #: it refine every cell of the flagged parents; 0 = an exact SDF (analytic shapes).
-    sdf_clamp: float = 0.1
+    #: Distance (model units) beyond which the SDF is not metric (the training clamp t: the
+    #: network only learns that such points are at least t away). Levels whose refinement
+    #: threshold exceeds it refine every cell of the flagged parents; 0 = an exact SDF
+    #: (analytic shapes); None = the clamp the model was trained with (``train.clamp_mm`` in
+    #: that model's frame, recorded in its checkpoint), resolved by :func:`extract_model_mesh`.
+    sdf_clamp: float | None = None
     #: Points per network call.
     batch_points: int = 65536
     #: bf16 autocast for the network passes (as in training and fitting).
@@ -63,7 +66,7 @@ class ExtractConfig:
             raise ValueError(f"extract.bound must be > 0, got {self.bound}")
         if self.band < 1.0:
             raise ValueError(f"extract.band must be >= 1 (one cell diagonal), got {self.band}")
-        if self.sdf_clamp < 0:
+        if self.sdf_clamp is not None and self.sdf_clamp < 0:
             raise ValueError(f"extract.sdf_clamp must be >= 0, got {self.sdf_clamp}")
         if self.batch_points < 1:
             raise ValueError(f"extract.batch_points must be >= 1, got {self.batch_points}")
@@ -143,6 +146,8 @@ def sparse_grid(sdf_fn: SdfFn, cfg: ExtractConfig) -> tuple[np.ndarray, GridStat
     Returns the ``(R+1, R+1, R+1)`` float32 grid (interpolated away from the surface) and stats.
     """
     r, c = cfg.resolution, cfg.coarse_resolution
+    if cfg.sdf_clamp is None and c < r:
+        raise ValueError("extract.sdf_clamp is None: give the SDF's clamp (0 = exact SDF)")
     axis = grid_axis(r, cfg.bound)
     stride = r // c
     idx = np.stack(np.meshgrid(*(np.arange(c + 1),) * 3, indexing="ij"), -1).reshape(-1, 3)
@@ -305,9 +310,20 @@ def colored_mesh(verts: np.ndarray, faces: np.ndarray, colors: np.ndarray | None
     return mesh
 
 
+def with_model_clamp(cfg: ExtractConfig, model) -> ExtractConfig:
+    """``cfg`` with ``sdf_clamp`` None replaced by the clamp ``model`` was trained with (left
+    None for a model that records none: only a dense grid can extract it then)."""
+    clamp = getattr(model, "trained_clamp", None)
+    if cfg.sdf_clamp is not None or clamp is None:
+        return cfg
+    return dataclasses.replace(cfg, sdf_clamp=float(clamp))
+
+
 def extract_model_mesh(model, z_geo, z_col, cfg: ExtractConfig, device: str = "cpu"):
     """Coarse-to-fine mesh of a model at codes ``z_geo`` (D_geo,), ``z_col`` (D_col,), with
-    ColorNet vertex colours, in the model frame -> (``trimesh.Trimesh``, :class:`GridStats`)."""
+    ColorNet vertex colours, in the model frame -> (``trimesh.Trimesh``, :class:`GridStats`).
+    ``cfg.sdf_clamp`` None takes the model's ``trained_clamp``."""
+    cfg = with_model_clamp(cfg, model)
     sdf_fn, color_fn = model_fns(model, z_geo, z_col, device=device, autocast=cfg.autocast)
     verts, faces, stats = extract_mesh(sdf_fn, cfg)
     colors = vertex_colors(color_fn, verts, cfg.batch_points)

@@ -188,7 +188,7 @@ def load_checkpoint(path: str | os.PathLike, device: torch.device | str = "cpu")
     latents.load_state_dict(data["latents"])
     model.to(device).eval()
     latents.to(device).eval()
-    return Checkpoint(
+    ckpt = Checkpoint(
         model=model,
         latents=latents,
         index=index,
@@ -197,3 +197,5 @@ def load_checkpoint(path: str | os.PathLike, device: torch.device | str = "cpu")
         history=data["history"],
         epoch=data["epoch"],
     )
+    model.trained_clamp = ckpt.loss_weights().clamp
+    return ckpt

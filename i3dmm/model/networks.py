@@ -275,6 +275,9 @@ class I3DMM(nn.Module):
         super().__init__()
         cfg.check()
         self.cfg = cfg
+        #: The SDF clamp (model units) the weights were trained with: set by the trainer and by
+        #: ``load_checkpoint``; mesh extraction reads it (``extract.sdf_clamp: null``).
+        self.trained_clamp: float | None = None
         self.geo_dim = cfg.geo_dim
         self.col_dim = cfg.col_dim
         self.enc_dim = 3 + 6 * cfg.n_frequencies

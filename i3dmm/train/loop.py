@@ -152,6 +152,7 @@ def setup_run(
             f"train.scans_per_batch ({k} used) must be divisible by the {dist_info.world} processes"
         )
     model = I3DMM(model_cfg, seed=cfg.seed)
+    model.trained_clamp = cfg.loss.clamp
     sizes = (len(index.subjects), len(index.expressions), len(HAIRSTYLES), len(COLOR_HAIRSTYLES))
     latents = LatentTables(*sizes, model_cfg, seed=cfg.seed + 1)
     module = TrainModule(model, latents, initial_ear_points(data.landmarks)).to(dist_info.device)

@@ -61,6 +61,7 @@ rule baseline_pca:
     input:
         model="results/baselines/pca/model.npz",
         head=HEAD,
+        head_texture=HEAD_TEXTURE,
         landmarks=HEAD_LANDMARKS,
     output:
         mesh="results/baselines/pca/{scan}/mesh.ply",
@@ -84,6 +85,7 @@ rule baseline_linear:
     input:
         model=stage_config("evaluate").get("linear_model", "") or [],
         head=HEAD,
+        head_texture=HEAD_TEXTURE,
         landmarks=HEAD_LANDMARKS,
     output:
         mesh="results/baselines/linear/{scan}/mesh.ply",

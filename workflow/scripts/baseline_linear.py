@@ -12,7 +12,8 @@ log = setup_logging(snakemake.log[0], "baseline_linear")
 cfg = from_mapping(EvaluateConfig, snakemake.params.cfg, prefix="evaluate.")
 model = linear_model(io.read_npz(snakemake.input.model))
 lm = np.asarray(io.read_json(snakemake.input.landmarks)["landmarks"], dtype=float)
-mesh, fit = linear_baseline(model, io.load_mesh(snakemake.input.head), lm, cfg)
+texture = io.read_npz(snakemake.input.head_texture)
+mesh, fit = linear_baseline(model, io.load_mesh(snakemake.input.head), lm, cfg, texture)
 log.info(
     "linear model: %d vertices, %d modes; scale %.5f; mean closest-point distance per "
     "iteration: %s",
