@@ -213,7 +213,8 @@ model:
   ref_tanh: true
   latent_init_std: 0.051
 
-# Training: sized for ~10 minutes on 2 CPU cores (bf16 autocast).
+# Training: sized for ~10 minutes on 2 CPU cores with native bf16 (AMX); a CPU without it
+# trains in fp32 (precision: auto), about 1 h on 2 AVX512 cores.
 train:
   seed: 0
   epochs: 200  # one epoch visits every training scan once
@@ -233,7 +234,7 @@ train:
   checkpoint_every: 20  # resume checkpoint results/model/resume/last.pt
   latent_ramp_epochs: 100  # w_r ramp; latent term: mean over scans of |z_geo| + |z_col|
   code_bound: 1.0
-  precision: auto  # bf16 autocast with fp32 master weights; fp32 = off
+  precision: auto  # bf16 autocast (fp32 master weights) where bf16 is native, else fp32
   threads: 0  # 0 = the rule's threads
   processes: 1  # > 1: torchrun DDP (gloo on CPU, NCCL on CUDA)
   loss: {sdf: 1.0, color: 0.25, landmark: 1.0, deform: 0.0001, latent: 0.0001}
@@ -262,7 +263,7 @@ fit:
   # fitting one, w_r (mean(z_geo^2) + mean(z_col^2)).
   init: hairstyle
   init_std: 0.01
-  # bf16 autocast for the network passes, as in training.
+  # bf16 autocast for the network passes where the device has native bf16 (as training's auto).
   autocast: true
   seed: 0
 
@@ -277,7 +278,7 @@ extract:
   # Distance (model units) beyond which the network's SDF is not metric; null = the clamp the
   # model was trained with (train.clamp_mm in its frame, read from the checkpoint); 0 = exact.
   sdf_clamp: null
-  # Points per network call, and bf16 autocast.
+  # Points per network call, and bf16 autocast (where native, as training's auto).
   batch_points: 65536
   autocast: true
 

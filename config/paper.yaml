@@ -249,7 +249,7 @@ fit:
   # (official fitting code).
   init: mean
   init_std: 0.01
-  # bf16 autocast for the network passes, as in training.
+  # bf16 autocast for the network passes where the device has native bf16 (as training's auto).
   autocast: true
   seed: 0
 
@@ -264,7 +264,7 @@ extract:
   # Distance (model units) beyond which the network's SDF is not metric; null = the clamp the
   # model was trained with (train.clamp_mm in its frame, read from the checkpoint); 0 = exact.
   sdf_clamp: null
-  # Points per network call, and bf16 autocast.
+  # Points per network call, and bf16 autocast (where native, as training's auto).
   batch_points: 65536
   autocast: true
 

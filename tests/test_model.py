@@ -188,3 +188,25 @@ def test_many_scans_path_equals_one_hot_path():
     onehot = m.deform(x, z)
     m.deform_net.max_onehot_scans = 2  # 4 scans > 2: broadcast path
     assert torch.allclose(m.deform(x, z), onehot, atol=1e-5)
+
+
+def test_auto_precision_takes_bf16_only_where_the_device_runs_it_natively(monkeypatch):
+    """``auto`` (and ``autocast: true`` of fit/extract) = bf16 on AMX / AVX512-BF16 CPUs,
+    fp32 on CPUs that would emulate it; ``bf16`` / ``fp32`` are obeyed."""
+    from i3dmm.model import precision
+
+    for amx, avx in ((True, False), (False, True), (False, False)):
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda v=amx: v, raising=False)
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda v=avx: v, raising=False)
+        native = amx or avx
+        assert precision.native_bf16("cpu") is native
+        assert precision.autocast_dtype("auto", "cpu") == (torch.bfloat16 if native else None)
+        assert precision.autocast_dtype("bf16", "cpu") == torch.bfloat16
+        assert precision.autocast_dtype("fp32", "cpu") is None
+        with precision.autocast("cpu", True):
+            y = torch.nn.Linear(4, 4)(torch.ones(2, 4))
+        assert y.dtype == (torch.bfloat16 if native else torch.float32)
+        with precision.autocast("cpu", False):
+            assert torch.nn.Linear(4, 4)(torch.ones(2, 4)).dtype == torch.float32
+    with pytest.raises(ValueError, match="precision"):
+        precision.autocast_dtype("half", "cpu")

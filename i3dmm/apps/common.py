@@ -113,7 +113,8 @@ class AppsConfig:
     #: ``mesh_coarse_resolution``).
     mesh_resolution: int = 64
     mesh_coarse_resolution: int = 16
-    #: bf16 autocast of the networks while tracing (normals in fp32): ~5x faster on AMX CPUs.
+    #: bf16 autocast of the networks (normals in fp32) where the device runs bf16 natively:
+    #: ~5x faster on AMX CPUs; fp32 elsewhere.
     autocast: bool = True
     #: Sphere tracing and shading (the shading also applies to the ray-cast figures).
     trace: TraceConfig = field(default_factory=TraceConfig)

@@ -50,7 +50,8 @@ class ExtractConfig:
     sdf_clamp: float | None = None
     #: Points per network call.
     batch_points: int = 65536
-    #: bf16 autocast for the network passes (as in training and fitting).
+    #: bf16 autocast for the network passes where the device runs bf16 natively (training's
+    #: "auto"); fp32 elsewhere and when false.
     autocast: bool = True
 
     def check(self) -> None:
@@ -222,14 +223,14 @@ def model_fns(model, z_geo, z_col, device: str = "cpu", autocast: bool = False):
     """
     import torch
 
+    from i3dmm.model.precision import autocast as autocast_ctx
+
     zg = torch.as_tensor(z_geo, dtype=torch.float32, device=device).reshape(1, -1)
     zc = torch.as_tensor(z_col, dtype=torch.float32, device=device).reshape(1, -1)
     model = model.to(device).eval()
 
     def _ctx():
-        if autocast:
-            return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16)
-        return torch.autocast(device_type=torch.device(device).type, enabled=False)
+        return autocast_ctx(device, autocast)
 
     def _x(points: np.ndarray):
         return torch.as_tensor(points, dtype=torch.float32, device=device).reshape(1, -1, 3)

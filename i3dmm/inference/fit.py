@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from i3dmm.model.losses import LossWeights, fit_latent_loss, total_loss
+from i3dmm.model.precision import autocast as autocast_ctx
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +64,8 @@ class FitConfig:
     init: Literal["mean", "hairstyle", "normal"] = "hairstyle"
     #: Std of the "normal" start (official: 0.01).
     init_std: float = 0.01
-    #: bf16 autocast for the network passes (CPU and CUDA), as in training.
+    #: bf16 autocast for the network passes where the device runs bf16 natively (training's
+    #: "auto"); fp32 elsewhere and when false.
     autocast: bool = True
     #: Seed of the sample draws, the "normal" start and the restart perturbations.
     seed: int = 0
@@ -101,13 +103,9 @@ class FitSamples:
         return len(self.x)
 
 
-def _autocast(device: torch.device, enabled: bool):
-    return torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=enabled)
-
-
 def _loss(model, weights, x, sdf, rgb, zg, zc, autocast, device):
     """The fitting loss of codes zg (D_geo,), zc (D_col,) on x (N, 3), sdf (N,), rgb (N, 3)."""
-    with _autocast(device, autocast):
+    with autocast_ctx(device, autocast):
         out = model(x[None], zg[None], zc[None])
     return total_loss(
         weights,

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from i3dmm.contract import Camera
+from i3dmm.model.precision import autocast as autocast_ctx
 
 TorchFn = Callable[[torch.Tensor], torch.Tensor]
 
@@ -276,7 +277,7 @@ def model_torch_fns(model, z_geo: torch.Tensor, z_col: torch.Tensor | None = Non
         zc = torch.as_tensor(z_col, dtype=torch.float32, device=param.device).reshape(1, -1)
 
     def _ctx():
-        return torch.autocast(param.device.type, dtype=torch.bfloat16, enabled=bool(autocast))
+        return autocast_ctx(param.device, bool(autocast))
 
     @torch.no_grad()
     def sdf_fn(x: torch.Tensor) -> torch.Tensor:

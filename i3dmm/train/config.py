@@ -65,7 +65,9 @@ class TrainConfig:
     #: Project latent rows onto the ball of this radius after each step (0 = off). The official
     #: code bounds the rows at 1 with ``nn.Embedding(max_norm=1)`` (renormalised on lookup).
     code_bound: float = 1.0
-    #: "auto" = bf16 autocast (CPU and CUDA) with fp32 master weights, "fp32" = no autocast.
+    #: "auto" = bf16 autocast with fp32 master weights where the device runs bf16 natively
+    #: (CUDA, CPUs with AMX or AVX512-BF16; :func:`i3dmm.model.precision.native_bf16`), fp32
+    #: elsewhere; "bf16" = bf16 autocast always; "fp32" = no autocast.
     precision: Literal["auto", "bf16", "fp32"] = "auto"
     #: Torch CPU threads (0 = leave torch's default); the rule passes its thread count.
     threads: int = 0

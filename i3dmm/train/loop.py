@@ -33,6 +33,7 @@ from i3dmm.contract import COLOR_HAIRSTYLES, HAIRSTYLES
 from i3dmm.model.checkpoint import LatentIndex
 from i3dmm.model.latents import LatentTables
 from i3dmm.model.networks import I3DMM, ModelConfig, parameter_counts
+from i3dmm.model.precision import autocast_dtype
 from i3dmm.train.config import TrainConfig
 from i3dmm.train.data import TrainData, epoch_batches, gather_batch, load_training_data
 from i3dmm.train.distributed import (
@@ -44,7 +45,6 @@ from i3dmm.train.distributed import (
 )
 from i3dmm.train.module import (
     TrainModule,
-    autocast_dtype,
     epoch_phase,
     freeze_geometry_,
     initial_ear_points,

@@ -72,13 +72,6 @@ class TrainModule(nn.Module):
         )
 
 
-def autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
-    """The autocast dtype for ``precision`` on ``device`` (None = fp32, no autocast)."""
-    if precision not in ("auto", "bf16", "fp32"):
-        raise ValueError(f"precision must be auto, bf16 or fp32, got {precision!r}")
-    return None if precision == "fp32" else torch.bfloat16
-
-
 def train_step(
     module: nn.Module,
     optimizer: torch.optim.Optimizer,
