@@ -52,16 +52,32 @@ def make_scan(cfg: SynthConfig, tpl: Template, spec: ScanSpec, index: int, texel
     lm_raw = lm @ pose[:3, :3].T + pose[:3, 3]
     cam, front = front_photo(cfg, raw_mesh, R, t, 1.0 / UNITS_TO_MM[spec.units], rng)
     doc = landmark_document(cfg, spec, cam, lm_raw, rng)
+    pose_info = {"pose": pose, "euler": euler, "R": R, "t": t, "tilt": tilt}
+    debris = (n_surface, n_debris, n_debris_vertices)
+    truth, arrays = _truth_record(spec, mesh, lm, lm_raw, pose_info, debris, counts)
+    return {
+        "mesh": raw_mesh,
+        "front": front,
+        "landmarks": doc,
+        "truth": truth,
+        "truth_arrays": arrays,
+    }
+
+
+def _truth_record(spec: ScanSpec, mesh, lm, lm_raw, pose_info: dict, debris: tuple, counts):
+    """The scan's truth document and arrays (the generator's record, never read by the
+    pipeline): pose, landmarks, generating parameters, template correspondences."""
+    n_surface, n_debris, n_debris_vertices = debris
     params = {
         "subject": spec.subject,
         "expression": spec.expression,
         "hairstyle": spec.hairstyle,
         "split": spec.split,
-        "subject_params": sp,
-        "rotation_euler_xyz_deg": euler,
-        "rotation": R,
-        "translation_mm": t,
-        "head_tilt_deg": tilt,
+        "subject_params": spec.subject_params,
+        "rotation_euler_xyz_deg": pose_info["euler"],
+        "rotation": pose_info["R"],
+        "translation_mm": pose_info["t"],
+        "head_tilt_deg": pose_info["tilt"],
         "n_vertices": len(mesh.X),
         "n_surface_vertices": n_surface,
         "n_debris": n_debris,
@@ -71,7 +87,7 @@ def make_scan(cfg: SynthConfig, tpl: Template, spec: ScanSpec, index: int, texel
     }
     truth = {
         "scan": spec.scan,
-        "pose": pose,
+        "pose": pose_info["pose"],
         "units": spec.units,
         "landmarks_3d": lm_raw,
         "landmarks_canonical": lm,
@@ -82,8 +98,7 @@ def make_scan(cfg: SynthConfig, tpl: Template, spec: ScanSpec, index: int, texel
         "template_points": mesh.template.astype(np.float32),
         "param_uv": mesh.param.astype(np.float32),
     }
-    return {"mesh": raw_mesh, "front": front, "landmarks": doc, "truth": truth,
-            "truth_arrays": arrays}  # fmt: skip
+    return truth, arrays
 
 
 def scan_surface(
