@@ -126,3 +126,40 @@ def test_quality_benchmark_runs_at_tiny_size(tmp_path):
     assert "dense correspondence" in res.stdout
     for scan in q["test_scans"]:
         assert (out / "results" / "renders" / f"{scan}.png").stat().st_size > 0
+
+
+def _span_module():
+    sys.path.insert(0, str(ROOT / "bench"))
+    import span
+
+    return span
+
+
+def test_span_floor_returns_a_head_inside_the_span_exactly():
+    """bench/span.py's affine fit: a combination of the basis (weights summing to 1) comes
+    back exactly; a point off the span does not."""
+    span = _span_module()
+    rng = np.random.default_rng(0)
+    basis = rng.normal(size=(5, 40, 3))
+    w = np.array([0.5, -0.2, 0.3, 0.1, 0.3])
+    target = np.tensordot(w, basis, axes=1)
+    np.testing.assert_allclose(span.affine_fit(basis, target), target, atol=1e-10)
+    off = target + rng.normal(size=target.shape)
+    assert np.abs(span.affine_fit(basis, off) - off).mean() > 0.1
+
+
+@needs_data
+def test_span_floor_of_the_benchmark_set(model):
+    """The unseen expressions keep a face floor far above zero even with every identity mode,
+    and the training heads' own span is higher still (bench/README.md, "What this training set
+    can express")."""
+    span = _span_module()
+    cfg = IctSetConfig(n_train=12, n_test=1)
+    verts, split = span.heads(model, cfg)
+    train = np.stack([v for s, v in verts.items() if split[s] == "train"])
+    test = [v for s, v in verts.items() if split[s] == "test"]
+    from i3dmm.evaluate.metrics import EvaluateConfig
+
+    ecfg = EvaluateConfig(points=10000)
+    own = [span.score(model, span.affine_fit(train, v), v, ecfg) for v in test]
+    assert all(1.0 < r["face"] < 4.0 and 1.5 < r["full"] < 5.0 for r in own), own
