@@ -21,6 +21,7 @@ from i3dmm.sampling import (
     sample_scan,
     scan_seed,
 )
+from i3dmm.sampling import scan as scan_mod
 
 
 def box_sdf(p: np.ndarray, half: np.ndarray) -> np.ndarray:
@@ -404,3 +405,27 @@ def test_sign_independent_of_winding_and_ray_count(sphere):
         for rays in (1, 3, 5):
             sdf = surface.query_surface(sphere.vertices, faces, pts, sign_rays=rays).sdf
             assert np.all(np.sign(sdf[clear]) == np.sign(true[clear]))
+
+
+def test_a_closed_surface_that_touches_itself_is_sampled():
+    """Two closed cubes sharing one edge position through coincident vertex copies (what
+    splitting a non-manifold vertex leaves): every edge has two faces as indexed, so it bounds
+    a solid and is sampled; the same surface with its coincident copies welded has an edge
+    with four faces, and a mesh with a hole is still refused."""
+    a = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    b = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    a.apply_translation((-0.5, -0.5, 0.0))
+    b.apply_translation((0.5, 0.5, 0.0))  # touches a along the edge x = y = 0
+    pinched = trimesh.util.concatenate([a, b])
+    pinched.apply_scale(0.4)
+    lm = np.zeros((16, 3))
+    lm[:8] = pinched.vertices[np.argsort(pinched.vertices[:, 2])[-8:]]
+    lm[8:] = np.nan
+    assert scan_mod._is_closed(pinched)
+    out = sample_scan(pinched, lm, SamplingConfig(num_samples=200, landmark_ratio=0.0), "s", MPU)
+    assert np.isfinite(out["sdf"]).all()
+    welded = trimesh.Trimesh(pinched.vertices, pinched.faces, process=True)
+    assert len(welded.vertices) == len(pinched.vertices) - 2
+    assert not scan_mod._edges_paired(np.asarray(welded.faces))
+    holed = trimesh.Trimesh(pinched.vertices, pinched.faces[:-1], process=False)
+    assert not scan_mod._is_closed(holed)

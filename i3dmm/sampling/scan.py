@@ -56,11 +56,20 @@ def sample_scan(
 
 
 def _is_closed(mesh) -> bool:
-    """Every edge shared by exactly two faces, after merging coincident vertices (UV seams)."""
+    """Every edge shared by exactly two faces: as the faces index the vertices (a surface that
+    touches itself at split non-manifold vertices, i.e. at coincident copies, still bounds a
+    solid), or after merging coincident vertices (UV seams)."""
+    faces = np.asarray(mesh.faces)
+    if _edges_paired(faces):
+        return True
+    _, inverse = np.unique(np.round(np.asarray(mesh.vertices), 9), axis=0, return_inverse=True)
+    return _edges_paired(inverse.reshape(-1)[faces])
+
+
+def _edges_paired(faces: np.ndarray) -> bool:
+    """Every edge of ``faces`` (F, 3) shared by exactly two of them."""
     import trimesh
 
-    _, inverse = np.unique(np.round(np.asarray(mesh.vertices), 9), axis=0, return_inverse=True)
-    faces = inverse.reshape(-1)[np.asarray(mesh.faces)]
     edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
     groups = trimesh.grouping.group_rows(edges, require_count=2)
     return len(groups) * 2 == len(edges)
