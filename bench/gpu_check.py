@@ -29,7 +29,7 @@ from pathlib import Path
 import torch
 
 from i3dmm.config import from_mapping, load_yaml
-from i3dmm.inference.extract import ExtractConfig, extract_mesh, model_fns
+from i3dmm.inference.extract import ExtractConfig, extract_mesh, model_fns, with_model_clamp
 from i3dmm.inference.fit import FitConfig, fit_latents
 from i3dmm.model.latents import LatentTables
 from i3dmm.model.losses import LossWeights, sdf_loss
@@ -48,6 +48,9 @@ TINY = {
     "fit": {"iterations": 5, "samples_per_step": 512, "eval_samples": 512},
     "extract": {"resolution": 32, "coarse_resolution": 8},
 }  # fmt: skip
+
+#: SDF clamp of the RefNet pretraining here (model units; see pretraining).
+PRETRAIN_CLAMP = 1.0
 
 
 def sync(device: torch.device) -> None:
@@ -162,13 +165,14 @@ def pretrain(module: TrainModule, cfg: dict, device: torch.device) -> dict:
             with torch.autocast(device.type, dtype=torch.bfloat16):
                 # clamp 1 (not the training's 0.1): an untrained RefNet may lie above 0.1
                 # everywhere, where the clamped loss has no gradient
-                loss = sdf_loss(ref.reference_sdf(x[None]), sdf[None], 1.0)
+                loss = sdf_loss(ref.reference_sdf(x[None]), sdf[None], PRETRAIN_CLAMP)
             loss.backward()
             opt.step()
             losses.append(loss.detach())
         return [float(v) for v in losses]
 
     losses, t = timed(run, device)
+    ref.trained_clamp = PRETRAIN_CLAMP  # what extraction may trust
     return {
         "steps": f"{steps} x {n}",
         "seconds": t,
@@ -241,8 +245,10 @@ def fitting(cfg: dict, module: TrainModule, device: torch.device) -> dict:
 
 def extraction(cfg: dict, module: TrainModule, device: torch.device) -> dict:
     """One coarse-to-fine extraction at ``extract.resolution`` (256 at paper size)."""
-    ext = from_mapping(ExtractConfig, cfg.get("extract"), prefix="extract.")
     model = module.model
+    ext = with_model_clamp(
+        from_mapping(ExtractConfig, cfg.get("extract"), prefix="extract."), model
+    )
     sdf_fn, _ = model_fns(model, torch.zeros(model.geo_dim), torch.zeros(model.col_dim),
                           device=str(device), autocast=ext.autocast)  # fmt: skip
     try:
