@@ -264,6 +264,10 @@ extract:
   # Distance (model units) beyond which the network's SDF is not metric; null = the clamp the
   # model was trained with (train.clamp_mm in its frame, read from the checkpoint); 0 = exact.
   sdf_clamp: null
+  # Keep only the largest connected piece (ours; off = the paper's plain marching cubes). On
+  # the demo's 4 test fits it takes the full-head Chamfer from 3.221 to 3.092 mm (face 1.796
+  # -> 1.803): it drops floating pieces under the neck cut.
+  largest_component: false
   # Points per network call, and bf16 autocast (where native, as training's auto).
   batch_points: 65536
   autocast: true

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -161,3 +162,22 @@ def test_to_scan_frame_keeps_colours_and_maps_to_mm():
     np.testing.assert_array_equal(np.asarray(out.visual.vertex_colors)[:, :3], 200)
     with pytest.raises(ValueError, match="mm_per_unit"):
         to_scan_frame(mesh, {"matrix": matrix.tolist()})
+
+
+def test_largest_component_drops_a_floating_piece():
+    """Two separate balls: both extracted by default, only the bigger with
+    ``largest_component`` (vertex indices remapped, no unused vertex left)."""
+
+    def two_balls(p):
+        big = np.linalg.norm(p - [-0.3, 0.0, 0.0], axis=1) - 0.45
+        small = np.linalg.norm(p - [0.65, 0.0, 0.0], axis=1) - 0.15
+        return np.minimum(big, small)
+
+    cfg = ExtractConfig(resolution=48, coarse_resolution=48, sdf_clamp=0.0)
+    verts, faces, _ = extract_mesh(two_balls, cfg)
+    assert (verts[:, 0] > 0.4).any()
+    keep = dataclasses.replace(cfg, largest_component=True)
+    v1, f1, _ = extract_mesh(two_balls, keep)
+    assert not (v1[:, 0] > 0.4).any() and len(f1) < len(faces)
+    assert np.array_equal(np.unique(f1), np.arange(len(v1)))
+    assert mesh_volume(v1, f1) == pytest.approx(4 / 3 * math.pi * 0.45**3, rel=0.02)
