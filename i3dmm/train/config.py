@@ -8,6 +8,7 @@ from typing import Literal
 
 from i3dmm.geometry.frame import mm_to_units
 from i3dmm.model.losses import LossWeights
+from i3dmm.model.precision import Precision
 
 
 @dataclass(frozen=True)
@@ -68,7 +69,7 @@ class TrainConfig:
     #: "auto" = bf16 autocast with fp32 master weights where the device runs bf16 natively
     #: (CUDA, CPUs with AMX or AVX512-BF16; :func:`i3dmm.model.precision.native_bf16`), fp32
     #: elsewhere; "bf16" = bf16 autocast always; "fp32" = no autocast.
-    precision: Literal["auto", "bf16", "fp32"] = "auto"
+    precision: Precision = "auto"
     #: Torch CPU threads (0 = leave torch's default); the rule passes its thread count.
     threads: int = 0
     #: Processes for ``torchrun`` (DDP: gloo on CPU, NCCL on CUDA); the rule reads this.
