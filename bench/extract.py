@@ -7,7 +7,7 @@ Without ``--model`` the SDF is an analytic head-like shape (an ellipsoid skull s
 joined to a nose and two ear discs), clipped at +-``--clamp`` as a network trained on clamped
 SDFs sees it; with ``--model``, the trained model at its mean training codes.
 Prints one line per method and the Chamfer distance between the two meshes in voxels
-(the issue asks for < 0.1 voxel and >= 5x fewer evaluations / less time at 256^3).
+(target: < 0.1 voxel and >= 5x fewer evaluations / less time at 256^3).
 """
 
 from __future__ import annotations

@@ -9,7 +9,8 @@ the true pose: no alignment error) closest to it, scored with the workflow's own
 A model that interpolates its training heads cannot do better than this without extrapolating,
 so it is a floor under the benchmark's reconstruction numbers at this training-set size. The
 second row uses all 100 identity modes of the model with the training expressions (what more
-training identities would give).
+training identities would give); the third the 36 training heads plus the test expressions on the
+mean identity (what more training expressions would give, the identities kept at 12).
 """
 
 from __future__ import annotations
@@ -79,11 +80,16 @@ def main(argv=None) -> dict:
     expr = [head_vertices(model, np.zeros(cfg.id_modes), e) for e in cfg.train_expressions]
     modes = model.id_modes[: cfg.id_modes] * 10.0  # cm -> mm, as head_vertices
     rich = np.concatenate([np.stack(expr), expr[0][None] + modes * 3.0])
-    out = {"training heads": [], "all identity modes": []}
+    test_expr = [head_vertices(model, np.zeros(cfg.id_modes), e) for e in cfg.test_expressions]
+    more_expr = np.concatenate([train, np.stack(test_expr)])
+    out = {"training heads": [], "all identity modes": [], "training heads + test expressions": []}
     for s, v in verts.items():
         if split[s] == "test":
             out["training heads"].append(score(model, affine_fit(train, v), v, ecfg))
             out["all identity modes"].append(score(model, affine_fit(rich, v), v, ecfg))
+            out["training heads + test expressions"].append(
+                score(model, affine_fit(more_expr, v), v, ecfg)
+            )
     print("| affine span of | full Chamfer (mm) | face Chamfer (mm) |\n|---|---|---|")
     for name, rows in out.items():
         full = np.mean([r["full"] for r in rows])

@@ -2,7 +2,7 @@
 
 For the demo and the paper model sizes this measures, in one run:
 - points/s of :func:`i3dmm.train.train_step` (forward, backward, Adam) on random data;
-- the achieved FLOP/s, both nominal (6 x parameter count per point, the issue's yardstick) and
+- the achieved FLOP/s, both nominal (6 x parameter count per point, our speed yardstick) and
   executed (the per-point matmuls actually run: the per-scan latent part of a layer is
   computed once per scan, see i3dmm.model.networks);
 - ceiling A: the same per-point layer shapes as bare bf16 matmuls (forward + both backward
