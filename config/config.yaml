@@ -280,7 +280,9 @@ extract:
   sdf_clamp: null
   # Keep only the largest connected piece (ours; off = the paper's plain marching cubes). On
   # the demo's 4 test fits it takes the full-head Chamfer from 3.221 to 3.092 mm (face 1.796
-  # -> 1.803): it drops floating pieces under the neck cut.
+  # -> 1.803): it drops floating pieces under the neck cut. On the ICT-FaceKit benchmark
+  # (bench/README.md) it takes full head 3.26 -> 4.68 and face 1.98 -> 3.88 mm: with the lips
+  # closed, the fit's mouth cavity is a piece of its own, and the option drops it.
   largest_component: false
   # Points per network call, and bf16 autocast (where native, as training's auto).
   batch_points: 65536
