@@ -126,13 +126,39 @@ def test_quality_benchmark_runs_at_tiny_size(tmp_path):
     assert "dense correspondence" in res.stdout
     for scan in q["test_scans"]:
         assert (out / "results" / "renders" / f"{scan}.png").stat().st_size > 0
+    # bench/neck_ends.py on the same folder: the neck cut only removes, so no head ends lower
+    # with it than without it; the fits' share below their scans is a share
+    ends = _bench_module("neck_ends").main([str(out), "--margins", "1.0"])
+    off, cut = ends["crops"]["neck cut off"], ends["crops"]["neck_margin 1"]
+    assert set(off) == set(cut) and len(off) == 8
+    assert all(cut[s] <= off[s] + 1e-6 for s in off)
+    for scan in q["test_scans"]:
+        r = ends["fits"][scan]
+        assert 0 <= r["below_%"] <= 100 and r["fit_to_scan_above_mm"] <= r["fit_to_scan_mm"] + 1e-9
+        assert 10 < r["scan_end_mm"] < 300
+
+
+def _bench_module(name: str):
+    sys.path.insert(0, str(ROOT / "bench"))
+    return __import__(name)
+
+
+def test_depth_below_chin_follows_the_head_up_axis():
+    """bench/neck_ends.py: the depth below the chin is measured along the head's up axis (from
+    the chin to the eyes), whatever the pose."""
+    face = np.array(
+        [[-45, 0, 0], [-15, 0, 0], [15, 0, 0], [45, 0, 0], [0, -40, 25], [-25, -65, 5],
+         [25, -65, 5], [0, -100, 0]], float,
+    )  # fmt: skip
+    pts = np.array([[0, -100, -80], [10, -160, -60], [0, 50, 0]], float)
+    depth = _bench_module("neck_ends").depth_below_chin
+    assert depth(pts, face) == pytest.approx(60.0)
+    rot = trimesh.transformations.rotation_matrix(0.7, [1, 2, 3])[:3, :3]
+    assert depth(pts @ rot.T + 5, face @ rot.T + 5) == pytest.approx(60.0)
 
 
 def _span_module():
-    sys.path.insert(0, str(ROOT / "bench"))
-    import span
-
-    return span
+    return _bench_module("span")
 
 
 def test_span_floor_returns_a_head_inside_the_span_exactly():

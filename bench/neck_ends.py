@@ -1,0 +1,122 @@
+"""Where the heads of a benchmark folder end at the neck, and how much of each fit lies below.
+
+Usage: .venv/bin/python bench/neck_ends.py DIR [--margins 1.0 1.15 1.3]
+
+``DIR`` is a ``bench/quality.py`` project folder after a run (``ict/scans.tsv``,
+``results/landmarks``, ``results/preprocessed``, ``results/fits``). Prints:
+
+- for the crop without the neck cut and with it at each ``--margins`` value (``neck_margin``;
+  every other crop setting from ``DIR/config/config.yaml``): the lowest kept point of every
+  scan's crop below its chin along the head's up axis (mm), as mean / std / range over the
+  training scans and the test scans, and how often the narrowest neck section was found at each
+  level;
+- for every test scan: the share of its fit's surface below the scan's lowest point along the
+  head's up axis, and the fit -> scan distance (mm) over the whole fit and over the part above.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import trimesh
+import yaml
+from scipy.spatial import cKDTree
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from i3dmm import io  # noqa: E402
+from i3dmm.config import from_mapping  # noqa: E402
+from i3dmm.contract import CHIN  # noqa: E402
+from i3dmm.preprocess.closing import merge_duplicates  # noqa: E402
+from i3dmm.preprocess.crop import CropConfig, crop_bust, head_frame  # noqa: E402
+from i3dmm.preprocess.steps import read_lifted  # noqa: E402
+
+
+def depth_below_chin(vertices: np.ndarray, face: np.ndarray) -> float:
+    """How far the lowest of ``vertices`` (V, 3) lies below the chin of ``face`` (8, 3), along
+    the head's up axis (same units)."""
+    _, up, _ = head_frame(face)
+    return -float(((np.asarray(vertices) - face[CHIN]) @ up).min())
+
+
+def crop_ends(folder: Path, cfg: CropConfig) -> dict[str, tuple[float, float | None]]:
+    """scan -> (lowest kept point below the chin (mm), neck section level (mm) or None)."""
+    sheet = io.read_sheet(folder / "ict" / "scans.tsv")
+    out = {}
+    for row in sheet.to_dict("records"):
+        scan = row["scan"]
+        mesh = io.load_mesh(row["mesh"], scan)
+        lm, unit_mm = read_lifted(scan, folder / "results" / "landmarks" / f"{scan}.json")
+        face = lm[:8] / unit_mm
+        grey = np.zeros(mesh.vertices.shape, np.uint8)
+        v, f, c = merge_duplicates(mesh.vertices, mesh.faces, grey, 1e-4 / unit_mm)
+        kept, _, _, cut = crop_bust(scan, v, f, c, face, cfg, unit_mm)
+        out[scan] = (depth_below_chin(kept, face) * unit_mm, None if cut is None else cut.level)
+    return out
+
+
+def fit_below_scan(folder: Path, scan: str, points: int = 100_000) -> dict[str, float]:
+    """Share (%) of the fit's surface below the scan's lowest point (head's up axis), the
+    fit -> scan mean distance (mm) over the whole fit and over the part above, and how far the
+    scan and the fit reach below the chin (mm)."""
+    pre = folder / "results" / "preprocessed" / scan
+    head = io.load_mesh(pre / "head.ply", scan)
+    fit = io.load_mesh(folder / "results" / "fits" / scan / "mesh.ply", scan)
+    mm = float(io.read_json(pre / "transform.json")["mm_per_unit"])
+    face = np.asarray(io.read_json(pre / "landmarks.json")["landmarks"], dtype=float)[:8]
+    _, up, _ = head_frame(face)
+    g = trimesh.sample.sample_surface(head, points, seed=0)[0]
+    p = trimesh.sample.sample_surface(fit, points, seed=0)[0]
+    below = (p - face[CHIN]) @ up < ((g - face[CHIN]) @ up).min()
+    dist = cKDTree(g).query(p)[0] * mm
+    return {
+        "below_%": 100.0 * below.mean(),
+        "fit_to_scan_mm": float(dist.mean()),
+        "fit_to_scan_above_mm": float(dist[~below].mean()),
+        "scan_end_mm": depth_below_chin(head.vertices, face) * mm,
+        "fit_end_mm": depth_below_chin(fit.vertices, face) * mm,
+    }
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("folder", type=Path)
+    p.add_argument("--margins", type=float, nargs="+", default=[1.0, 1.15, 1.3])
+    a = p.parse_args(argv)
+    project = yaml.safe_load((a.folder / "config" / "config.yaml").read_text())
+    base = from_mapping(CropConfig, project["preprocess"]["crop"], prefix="preprocess.crop.")
+    sheet = io.read_sheet(a.folder / "ict" / "scans.tsv")
+    split = dict(zip(sheet["scan"], sheet["split"], strict=True))
+    crops = {"neck cut off": dataclasses.replace(base, neck_cut=False)}
+    crops |= {f"neck_margin {m:g}": dataclasses.replace(base, neck_margin=m) for m in a.margins}
+    res: dict = {"crops": {}, "fits": {}}
+    print("| crop | training: mean / std / range (mm) | test: mean / range | neck levels (mm: n) |")
+    print("|---|---|---|---|")
+    for name, cfg in crops.items():
+        ends = crop_ends(a.folder, cfg)
+        tr = np.array([e for s, (e, _) in ends.items() if split[s] == "train"])
+        te = np.array([e for s, (e, _) in ends.items() if split[s] == "test"])
+        levels = Counter(round(lv) for _, lv in ends.values() if lv is not None)
+        res["crops"][name] = {s: e for s, (e, _) in ends.items()}
+        print(f"| {name} | {tr.mean():.1f} / {tr.std():.1f} / {tr.min():.0f}-{tr.max():.0f} | "
+              f"{te.mean():.1f} / {te.min():.0f}-{te.max():.0f} | "
+              f"{', '.join(f'{k}: {v}' for k, v in sorted(levels.items())) or '-'} |")  # fmt: skip
+    print("\n| test scan | fit surface below the scan (%) | fit -> scan (mm) | above only (mm) "
+          "| scan / fit end below the chin (mm) |")  # fmt: skip
+    print("|---|---|---|---|---|")
+    for scan in sorted(s for s, v in split.items() if v == "test"):
+        r = res["fits"][scan] = fit_below_scan(a.folder, scan)
+        print(f"| {scan} | {r['below_%']:.1f} | {r['fit_to_scan_mm']:.2f} | "
+              f"{r['fit_to_scan_above_mm']:.2f} | "
+              f"{r['scan_end_mm']:.0f} / {r['fit_end_mm']:.0f} |")  # fmt: skip
+    return res
+
+
+if __name__ == "__main__":
+    main()
