@@ -19,6 +19,7 @@ train:
   latent_ramp_epochs: 200
 
 # 2.5x the fitting iterations at 2x the samples, the learning rate scaled back with them.
+# On the benchmark's demo model (bench/README.md): full head 3.26 -> 3.07, face 1.98 -> 1.93 mm.
 fit:
   iterations: 200
   samples_per_step: 4096
