@@ -6,6 +6,7 @@ import trimesh
 from preprocess_shapes import HEAD_FACE, head_mesh, revolution
 
 from i3dmm.contract import ScanError
+from i3dmm.geometry.pieces import submesh
 from i3dmm.geometry.transforms import rigid
 from i3dmm.preprocess.closing import (
     CloseConfig,
@@ -17,7 +18,7 @@ from i3dmm.preprocess.closing import (
     normalise,
     repair,
 )
-from i3dmm.preprocess.crop import CropConfig, crop_head, submesh
+from i3dmm.preprocess.crop import CropConfig, crop_head
 
 
 def tilted_cylinder(radius=50.0, n=48):

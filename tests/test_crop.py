@@ -5,8 +5,9 @@ import pytest
 from preprocess_shapes import HEAD_FACE, head_mesh
 
 from i3dmm.contract import ScanError
+from i3dmm.geometry.pieces import face_pieces
 from i3dmm.geometry.transforms import apply, rigid
-from i3dmm.preprocess.crop import CropConfig, crop_bust, crop_head, crop_plane, face_pieces
+from i3dmm.preprocess.crop import CropConfig, crop_bust, crop_head, crop_plane
 
 
 def test_crop_plane_matches_the_paper_definition():

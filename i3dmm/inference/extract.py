@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from i3dmm.geometry.pieces import largest_piece
+
 SdfFn = Callable[[np.ndarray], np.ndarray]
 
 
@@ -215,28 +217,8 @@ def extract_mesh(sdf_fn: SdfFn, cfg: ExtractConfig, dense: bool = False):
     values, stats = (dense_grid if dense else sparse_grid)(sdf_fn, cfg)
     verts, faces = marching_cubes(values, cfg.bound)
     if cfg.largest_component:
-        verts, faces = largest_component(verts, faces)
+        verts, faces = largest_piece(verts, faces)
     return verts, faces, stats
-
-
-def largest_component(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The connected piece (by shared vertices) of a mesh with the most faces: ``verts`` (V, 3),
-    ``faces`` (F, 3) -> (vertices (V', 3), faces (F', 3)) with the unused vertices dropped."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    if len(faces) == 0:
-        return verts, faces
-    n = len(verts)
-    a, b = faces[:, [0, 1, 2]].reshape(-1), faces[:, [1, 2, 0]].reshape(-1)
-    graph = coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(n, n))
-    _, labels = connected_components(graph, directed=False)
-    face_label = labels[faces[:, 0]]
-    keep = face_label == np.bincount(face_label).argmax()
-    used = np.unique(faces[keep])
-    remap = np.full(n, -1, np.int64)
-    remap[used] = np.arange(len(used))
-    return verts[used], remap[faces[keep]]
 
 
 def model_fns(model, z_geo, z_col, device: str = "cpu", autocast: bool = False):

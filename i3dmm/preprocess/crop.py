@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from i3dmm.contract import CHIN, EYE_CORNERS, NOSE_TIP, ScanError
+from i3dmm.geometry.pieces import face_pieces, submesh
 
 
 @dataclass(frozen=True)
@@ -102,31 +103,6 @@ def crop_plane(face: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if np.median((face - point) @ normal) > 0:
         normal = -normal
     return point, normal
-
-
-def submesh(
-    vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, keep_faces: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Keep the faces in the boolean mask ``keep_faces`` (F,), drop unused vertices."""
-    f = faces[keep_faces]
-    used = np.unique(f)
-    remap = np.full(len(vertices), -1, dtype=np.int64)
-    remap[used] = np.arange(len(used))
-    return vertices[used], remap[f], colors[used]
-
-
-def face_pieces(faces: np.ndarray, n_vertices: int) -> np.ndarray:
-    """Connected-component label per face (F,) (faces sharing a vertex are connected)."""
-    from scipy.sparse import bmat, coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    f = np.asarray(faces)
-    rows = np.repeat(np.arange(len(f)), 3)
-    adj = coo_matrix((np.ones(len(rows)), (rows, f.ravel())), shape=(len(f), n_vertices)).tocsr()
-    # Bipartite face-vertex graph: components over faces and vertices together.
-    graph = bmat([[None, adj], [adj.T, None]]).tocsr()
-    _, labels = connected_components(graph, directed=False)
-    return labels[: len(f)]
 
 
 @dataclass(frozen=True)

@@ -86,7 +86,7 @@ def _faces(ms) -> int:
 
 def _drop_floaters(ms, fraction: float) -> int:
     """Step 3: drop pieces smaller than ``fraction`` of the largest; returns pieces dropped."""
-    from i3dmm.preprocess.crop import face_pieces
+    from i3dmm.geometry.pieces import face_pieces
 
     v, f, _ = from_meshset(ms)
     if len(f) == 0:
