@@ -1,12 +1,13 @@
 """Where the heads of a benchmark folder end at the neck, and how much of each fit lies below.
 
-Usage: .venv/bin/python bench/neck_ends.py DIR [--margins 1.0 1.15 1.3]
+Usage: .venv/bin/python bench/neck_ends.py DIR [--margins 1.0 1.15 1.3] [--ends 50 60]
 
 ``DIR`` is a ``bench/quality.py`` project folder after a run (``ict/scans.tsv``,
 ``results/landmarks``, ``results/preprocessed``, ``results/fits``). Prints:
 
-- for the crop without the neck cut and with it at each ``--margins`` value (``neck_margin``;
-  every other crop setting from ``DIR/config/config.yaml``): the lowest kept point of every
+- for the crop without the neck cut, with it at each ``--margins`` value (``neck_margin``) and
+  at each ``--ends`` value (``neck_end_mm``; every other crop setting from
+  ``DIR/config/config.yaml``): the lowest kept point of every
   scan's crop below its chin along the head's up axis (mm), as mean / std / range over the
   training scans and the test scans, and how often the narrowest neck section was found at each
   level;
@@ -34,19 +35,25 @@ from i3dmm import io  # noqa: E402
 from i3dmm.config import from_mapping  # noqa: E402
 from i3dmm.contract import CHIN  # noqa: E402
 from i3dmm.preprocess.closing import merge_duplicates  # noqa: E402
-from i3dmm.preprocess.crop import CropConfig, crop_bust, head_frame  # noqa: E402
+from i3dmm.preprocess.crop import (  # noqa: E402
+    CropConfig,
+    below_chin,
+    below_eyes,
+    crop_bust,
+    head_frame,
+)
 from i3dmm.preprocess.steps import read_lifted  # noqa: E402
 
 
 def depth_below_chin(vertices: np.ndarray, face: np.ndarray) -> float:
     """How far the lowest of ``vertices`` (V, 3) lies below the chin of ``face`` (8, 3), along
     the head's up axis (same units)."""
-    _, up, _ = head_frame(face)
-    return -float(((np.asarray(vertices) - face[CHIN]) @ up).min())
+    return float(below_chin(vertices, face).max())
 
 
-def crop_ends(folder: Path, cfg: CropConfig) -> dict[str, tuple[float, float | None]]:
-    """scan -> (lowest kept point below the chin (mm), neck section level (mm) or None)."""
+def crop_ends(folder: Path, cfg: CropConfig) -> dict[str, tuple[float, float, float | None]]:
+    """scan -> (lowest kept point below the chin and below the eye corners (mm), neck section
+    level (mm) or None)."""
     sheet = io.read_sheet(folder / "ict" / "scans.tsv")
     out = {}
     for row in sheet.to_dict("records"):
@@ -57,7 +64,11 @@ def crop_ends(folder: Path, cfg: CropConfig) -> dict[str, tuple[float, float | N
         grey = np.zeros(mesh.vertices.shape, np.uint8)
         v, f, c = merge_duplicates(mesh.vertices, mesh.faces, grey, 1e-4 / unit_mm)
         kept, _, _, cut = crop_bust(scan, v, f, c, face, cfg, unit_mm)
-        out[scan] = (depth_below_chin(kept, face) * unit_mm, None if cut is None else cut.level)
+        out[scan] = (
+            depth_below_chin(kept, face) * unit_mm,
+            float(below_eyes(kept, face).max()) * unit_mm,
+            None if cut is None else cut.level,
+        )
     return out
 
 
@@ -88,6 +99,7 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("folder", type=Path)
     p.add_argument("--margins", type=float, nargs="+", default=[1.0, 1.15, 1.3])
+    p.add_argument("--ends", type=float, nargs="*", default=[])
     a = p.parse_args(argv)
     project = yaml.safe_load((a.folder / "config" / "config.yaml").read_text())
     base = from_mapping(CropConfig, project["preprocess"]["crop"], prefix="preprocess.crop.")
@@ -95,17 +107,22 @@ def main(argv=None) -> dict:
     split = dict(zip(sheet["scan"], sheet["split"], strict=True))
     crops = {"neck cut off": dataclasses.replace(base, neck_cut=False)}
     crops |= {f"neck_margin {m:g}": dataclasses.replace(base, neck_margin=m) for m in a.margins}
+    crops |= {f"neck_end_mm {e:g}": dataclasses.replace(base, neck_end_mm=e) for e in a.ends}
     res: dict = {"crops": {}, "fits": {}}
-    print("| crop | training: mean / std / range (mm) | test: mean / range | neck levels (mm: n) |")
-    print("|---|---|---|---|")
+    print("| crop | below the chin, training: mean / std / range (mm) | test: mean / range "
+          "| below the eye corners, training | test | neck levels (mm: n) |")  # fmt: skip
+    print("|---|---|---|---|---|---|")
     for name, cfg in crops.items():
         ends = crop_ends(a.folder, cfg)
-        tr = np.array([e for s, (e, _) in ends.items() if split[s] == "train"])
-        te = np.array([e for s, (e, _) in ends.items() if split[s] == "test"])
-        levels = Counter(round(lv) for _, lv in ends.values() if lv is not None)
-        res["crops"][name] = {s: e for s, (e, _) in ends.items()}
-        print(f"| {name} | {tr.mean():.1f} / {tr.std():.1f} / {tr.min():.0f}-{tr.max():.0f} | "
-              f"{te.mean():.1f} / {te.min():.0f}-{te.max():.0f} | "
+        levels = Counter(round(lv) for *_, lv in ends.values() if lv is not None)
+        res["crops"][name] = {s: e[:2] for s, e in ends.items()}
+        cells = []
+        for i in (0, 1):
+            tr = np.array([e[i] for s, e in ends.items() if split[s] == "train"])
+            te = np.array([e[i] for s, e in ends.items() if split[s] == "test"])
+            cells += [f"{tr.mean():.1f} / {tr.std():.1f} / {tr.min():.0f}-{tr.max():.0f}",
+                      f"{te.mean():.1f} / {te.min():.0f}-{te.max():.0f}"]  # fmt: skip
+        print(f"| {name} | {' | '.join(cells)} | "
               f"{', '.join(f'{k}: {v}' for k, v in sorted(levels.items())) or '-'} |")  # fmt: skip
     print("\n| test scan | fit surface below the scan (%) | fit -> scan (mm) | above only (mm) "
           "| scan / fit end below the chin (mm) |")  # fmt: skip

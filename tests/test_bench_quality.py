@@ -127,11 +127,14 @@ def test_quality_benchmark_runs_at_tiny_size(tmp_path):
     for scan in q["test_scans"]:
         assert (out / "results" / "renders" / f"{scan}.png").stat().st_size > 0
     # bench/neck_ends.py on the same folder: the neck cut only removes, so no head ends lower
-    # with it than without it; the fits' share below their scans is a share
-    ends = _bench_module("neck_ends").main([str(out), "--margins", "1.0"])
+    # with it than without it, and none ends further below its eyes than the end cut; the
+    # fits' share below their scans is a share
+    ends = _bench_module("neck_ends").main([str(out), "--margins", "1.0", "--ends", "150"])
     off, cut = ends["crops"]["neck cut off"], ends["crops"]["neck_margin 1"]
-    assert set(off) == set(cut) and len(off) == 8
-    assert all(cut[s] <= off[s] + 1e-6 for s in off)
+    end = ends["crops"]["neck_end_mm 150"]
+    assert set(off) == set(cut) == set(end) and len(off) == 8
+    assert all(cut[s][i] <= off[s][i] + 1e-6 for s in off for i in (0, 1))
+    assert all(end[s][1] <= 150.0 + 1e-6 for s in off)
     for scan in q["test_scans"]:
         r = ends["fits"][scan]
         assert 0 <= r["below_%"] <= 100 and r["fit_to_scan_above_mm"] <= r["fit_to_scan_mm"] + 1e-9

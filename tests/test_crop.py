@@ -1,5 +1,7 @@
 """Head cropping with the paper's landmark plane."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from preprocess_shapes import HEAD_FACE, head_mesh
@@ -92,3 +94,46 @@ def test_short_neck_keeps_head_and_neck_only_also_with_the_head_tilted(pitch):
 
     by_plane = neck_front(v)[(neck_front(v) - point) @ normal < 0]
     assert np.isclose(neck_front(cv)[:, 1].min(), by_plane[:, 1].min())
+
+
+def test_below_is_the_depth_along_the_head_up_axis():
+    from i3dmm.preprocess.crop import below_chin, below_eyes, head_frame
+
+    _, up, fwd = head_frame(HEAD_FACE)
+    chin, eyes = HEAD_FACE[7], HEAD_FACE[:4].mean(axis=0)
+    p = np.array([chin, chin + 30.0 * up, chin - 20.0 * up + 50.0 * fwd])
+    np.testing.assert_allclose(below_chin(p, HEAD_FACE), [0.0, -30.0, 20.0], atol=1e-9)
+    np.testing.assert_allclose(
+        below_eyes(p, HEAD_FACE) - below_chin(p, HEAD_FACE), (eyes - chin) @ up, atol=1e-9
+    )
+    assert (eyes - chin) @ up > 50.0
+
+
+@pytest.mark.parametrize("pitch", [-15.0, 15.0])
+def test_neck_end_ends_every_head_at_one_depth_below_the_eyes(pitch):
+    """The end cut is flat in the head's frame, in mm whatever the mesh unit, with the head
+    tilted on its neck either way, and with or without the neck cut."""
+    from scipy.spatial.transform import Rotation
+
+    from i3dmm.preprocess.crop import below_eyes
+
+    v, f = short_neck_bust()
+    pivot = np.array([0.0, -90.0, 0.0])
+    R = Rotation.from_euler("x", pitch, degrees=True).as_matrix()
+    face = (HEAD_FACE - pivot) @ R.T + pivot
+    end_mm = float(below_eyes(face[7:8], face)[0]) + 30.0  # 30 mm below the chin
+    c = np.zeros((len(v), 3), np.uint8)
+    unit_mm = 2.0  # mesh units of 2 mm
+    for neck in (True, False):
+        cfg = CropConfig(neck_cut=neck)
+        free = crop_bust("s", v / unit_mm, f, c, face / unit_mm, cfg, unit_mm)[0]
+        end = crop_bust(
+            "s", v / unit_mm, f, c, face / unit_mm, replace(cfg, neck_end_mm=end_mm), unit_mm
+        )[0]
+        assert below_eyes(free, face / unit_mm).max() * unit_mm > end_mm + 10.0  # further without
+        depth = below_eyes(end, face / unit_mm) * unit_mm
+        # nothing below the end, and the kept faces reach it (rings are about 2 mm apart)
+        assert depth.max() <= end_mm and depth.max() > end_mm - 4.0
+        assert end[:, 1].max() * unit_mm > 100.0  # the head is kept
+    with pytest.raises(ValueError, match="neck_end_mm"):
+        CropConfig(neck_end_mm=0.0).check()

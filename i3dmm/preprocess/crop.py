@@ -19,7 +19,14 @@ second cut at the neck.
    neck is kept down to the plane at the front. The cut follows the head's axes, so a head tilted
    forward or back moves it with the face, and the cut's axis is then tilted to the neck's
    own (the tilt of smallest sections); a short neck gives a section just below the chin.
-3. The connected piece holding the nose tip is kept (and pieces of at least
+3. The end (ours; ``neck_end_mm``, off by default): everything more than that far below the
+   eye corners (their centroid, along the head's up axis) goes, so that every head ends at the
+   same place in the head's own frame, the frame the model is trained in, whatever its
+   expression (an open mouth moves the chin, not the eyes). Without it the end follows how
+   fast each neck widens below its narrowest section (49-110 mm below the chin over the 36
+   training heads of ``bench/quality.py``): a model trained on such heads learns an average
+   end, and a fit cannot tell where its scan stops.
+4. The connected piece holding the nose tip is kept (and pieces of at least
    ``min_piece_fraction`` of its size); everything else (debris, the part of the bust's closed
    bottom left inside the neck) is dropped.
 
@@ -61,6 +68,9 @@ class CropConfig:
     neck_slack_mm: float = 0.1
     #: ... and no more than this (mm) below it along the axis.
     neck_length_mm: float = 100.0
+    #: Nothing more than this (mm) below the eye corners' centroid along the head's up axis is
+    #: kept (None: no such cut; see the module docstring). Applies with or without ``neck_cut``.
+    neck_end_mm: float | None = None
     #: The neck axis is the head's up axis tilted forward or back by up to this (degrees),
     #: the tilt whose sections down to ``neck_axis_depth_mm`` below the neck are smallest.
     neck_tilt_deg: float = 30.0
@@ -83,6 +93,8 @@ class CropConfig:
                 raise ValueError(f"preprocess.crop.{name} must be > 0")
         if not self.neck_margin >= 1:
             raise ValueError("preprocess.crop.neck_margin must be >= 1")
+        if self.neck_end_mm is not None and not self.neck_end_mm > 0:
+            raise ValueError("preprocess.crop.neck_end_mm must be > 0 or null")
 
 
 def crop_plane(face: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -151,6 +163,23 @@ def head_frame(face: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if (face[NOSE_TIP] - face[list(EYE_CORNERS)].mean(axis=0)) @ fwd < 0:
         fwd = -fwd
     return a, up, fwd
+
+
+def below(points: np.ndarray, face: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """(N,) how far each of ``points`` (N, 3) lies below ``ref`` (3,) along the up axis of the
+    head of ``face`` (8, 3) (:func:`head_frame`; same units; negative above)."""
+    _, up, _ = head_frame(face)
+    return -((np.asarray(points, dtype=np.float64) - ref) @ up)
+
+
+def below_chin(points: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """:func:`below` the chin."""
+    return below(points, face, face[CHIN])
+
+
+def below_eyes(points: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """:func:`below` the eye corners' centroid."""
+    return below(points, face, face[list(EYE_CORNERS)].mean(axis=0))
 
 
 def _ring(vertices, faces, levels, h, near, closed: bool = False):
@@ -314,8 +343,9 @@ def crop_bust(
 
     vertices (V, 3), faces (F, 3), colors (V, 3) uint8, face_landmarks (8, 3), all in the same
     (mesh) coordinates of ``unit_mm`` mm per unit. Keeps the faces whose three vertices lie on
-    the face side of :func:`crop_plane` and are not dropped by the :func:`neck_cut` (if
-    ``cfg.neck_cut``), then the connected piece holding the nose tip (and pieces of at least
+    the face side of :func:`crop_plane`, are not dropped by the :func:`neck_cut` (if
+    ``cfg.neck_cut``) and lie at most ``cfg.neck_end_mm`` below the eye corners (:func:`below_eyes`,
+    if set), then the connected piece holding the nose tip (and pieces of at least
     ``cfg.min_piece_fraction`` of its size). Returns cropped (V', 3), (F', 3), (V', 3) and the
     neck cut (None: none found or none asked for). Raises :class:`ScanError` when too little
     is left.
@@ -335,6 +365,8 @@ def crop_bust(
     cut = neck_cut(vertices, faces, face_landmarks, cfg, unit_mm) if cfg.neck_cut else None
     if cut is not None:
         inside &= ~cut.dropped(vertices)
+    if cfg.neck_end_mm is not None:
+        inside &= below_eyes(vertices, face_landmarks) <= cfg.neck_end_mm / unit_mm
     keep = inside[faces].all(axis=1)
     if not keep.any():
         raise ScanError(scan, "no triangle lies on the face side of the crop plane")
