@@ -94,6 +94,10 @@ preprocess:
     neck_margin: 1.0
     neck_slack_mm: 0.1  # added to each semi-axis: the narrowest section itself stays
     neck_length_mm: 100.0
+    # A flat end (ours; null: none): nothing more than neck_end_mm below the eye corners (their
+    # centroid, along the head's up axis) is kept, so every head ends at the same place in the
+    # model's frame whatever its neck or expression (applies with or without neck_cut).
+    neck_end_mm: null
     # The cut's axis: the head's up axis tilted forward or back by up to neck_tilt_deg (steps
     # of 5), the tilt whose closed sections down to neck_axis_depth_mm below the neck are
     # smallest (a head tilted on its neck).

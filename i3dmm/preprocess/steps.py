@@ -35,7 +35,7 @@ from i3dmm.preprocess.align import (
     register_face,
 )
 from i3dmm.preprocess.closing import CloseConfig, close_head_report
-from i3dmm.preprocess.crop import CropConfig, crop_bust
+from i3dmm.preprocess.crop import CropConfig, below_chin, crop_bust
 from i3dmm.preprocess.icp import FacePatch, refine_register, rigid_face_patch
 from i3dmm.preprocess.landmarks import LandmarkConfig, detect_face_2d, lift_landmarks
 from i3dmm.preprocess.qa import QAConfig
@@ -115,6 +115,7 @@ def run_crop(
             tex = transfer_face_tex_coords(mesh.vertices, mesh.faces, tex, v, f, 1e-3 / unit_mm)
         io.write_texture(out_texture, tex, texture_image(mesh), len(f))
     height = float(np.ptp(((v - lm[7] / unit_mm) @ _up(lm)) * unit_mm))
+    end = float(below_chin(v, lm[:8] / unit_mm).max()) * unit_mm
     neck = (
         "no neck section found"
         if cut is None
@@ -123,11 +124,13 @@ def run_crop(
         f"{cut.front * unit_mm:.0f} mm"
     )
     log.info(
-        "%s: cropped %d -> %d vertices, %.0f mm high (head up axis), %s",
+        "%s: cropped %d -> %d vertices, %.0f mm high (head up axis), ending %.0f mm below the "
+        "chin, %s",
         scan,
         len(mesh.vertices),
         len(v),
         height,
+        end,
         neck,
     )
     return out_mesh
