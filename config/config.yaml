@@ -97,7 +97,8 @@ preprocess:
     # A flat end (ours; null: none): nothing more than neck_end_mm below the eye corners (their
     # centroid, along the head's up axis) is kept, so every head ends at the same place in the
     # model's frame whatever its neck or expression (applies with or without neck_cut). 160 mm
-    # is 40-50 mm below the chin (eye corners to chin: 112 +- 6 mm on the demo's heads).
+    # is 40-50 mm below the chin (eye corners to chin: 112 +- 6 mm on the demo's heads). On the
+    # ICT-FaceKit benchmark (bench/README.md) it takes the full head from 3.26 to 2.29 mm.
     neck_end_mm: 160.0
     # The cut's axis: the head's up axis tilted forward or back by up to neck_tilt_deg (steps
     # of 5), the tilt whose closed sections down to neck_axis_depth_mm below the neck are
