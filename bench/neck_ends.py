@@ -1,9 +1,11 @@
 """Where the heads of a benchmark folder end at the neck, and how much of each fit lies below.
 
-Usage: .venv/bin/python bench/neck_ends.py DIR [--margins 1.0 1.15 1.3] [--ends 50 60]
+Usage: .venv/bin/python bench/neck_ends.py DIR [--margins 1.0 1.15 1.3] [--ends 150 160]
+[--sheet SHEET]
 
 ``DIR`` is a ``bench/quality.py`` project folder after a run (``ict/scans.tsv``,
-``results/landmarks``, ``results/preprocessed``, ``results/fits``). Prints:
+``results/landmarks``, ``results/preprocessed``, ``results/fits``), or any project folder after
+a run with ``--sheet`` its scan sheet (the demo: ``results/synth/scans.tsv``). Prints:
 
 - for the crop without the neck cut, with it at each ``--margins`` value (``neck_margin``) and
   at each ``--ends`` value (``neck_end_mm``; every other crop setting from
@@ -51,10 +53,12 @@ def depth_below_chin(vertices: np.ndarray, face: np.ndarray) -> float:
     return float(below_chin(vertices, face).max())
 
 
-def crop_ends(folder: Path, cfg: CropConfig) -> dict[str, tuple[float, float, float | None]]:
+def crop_ends(
+    folder: Path, cfg: CropConfig, sheet_path: Path
+) -> dict[str, tuple[float, float, float | None]]:
     """scan -> (lowest kept point below the chin and below the eye corners (mm), neck section
-    level (mm) or None)."""
-    sheet = io.read_sheet(folder / "ict" / "scans.tsv")
+    level (mm) or None), for the scans of the sheet at ``sheet_path`` in project ``folder``."""
+    sheet = io.read_sheet(sheet_path)
     out = {}
     for row in sheet.to_dict("records"):
         scan = row["scan"]
@@ -100,10 +104,12 @@ def main(argv=None) -> dict:
     p.add_argument("folder", type=Path)
     p.add_argument("--margins", type=float, nargs="+", default=[1.0, 1.15, 1.3])
     p.add_argument("--ends", type=float, nargs="*", default=[])
+    p.add_argument("--sheet", type=Path, default=None, help="scan sheet (DIR/ict/scans.tsv)")
     a = p.parse_args(argv)
     project = yaml.safe_load((a.folder / "config" / "config.yaml").read_text())
     base = from_mapping(CropConfig, project["preprocess"]["crop"], prefix="preprocess.crop.")
-    sheet = io.read_sheet(a.folder / "ict" / "scans.tsv")
+    sheet_path = a.sheet or a.folder / "ict" / "scans.tsv"
+    sheet = io.read_sheet(sheet_path)
     split = dict(zip(sheet["scan"], sheet["split"], strict=True))
     crops = {"neck cut off": dataclasses.replace(base, neck_cut=False)}
     crops |= {f"neck_margin {m:g}": dataclasses.replace(base, neck_margin=m) for m in a.margins}
@@ -113,7 +119,7 @@ def main(argv=None) -> dict:
           "| below the eye corners, training | test | neck levels (mm: n) |")  # fmt: skip
     print("|---|---|---|---|---|---|")
     for name, cfg in crops.items():
-        ends = crop_ends(a.folder, cfg)
+        ends = crop_ends(a.folder, cfg, sheet_path)
         levels = Counter(round(lv) for *_, lv in ends.values() if lv is not None)
         res["crops"][name] = {s: e[:2] for s, e in ends.items()}
         cells = []
