@@ -78,8 +78,8 @@ def crop_ends(
 
 def fit_below_scan(folder: Path, scan: str, points: int = 100_000) -> dict[str, float]:
     """Share (%) of the fit's surface below the scan's lowest point (head's up axis), the
-    fit -> scan mean distance (mm) over the whole fit and over the part above, and how far the
-    scan and the fit reach below the chin (mm)."""
+    fit -> scan mean distance (mm) over the whole fit and over the parts above and below it
+    (NaN: nothing below), and how far the scan and the fit reach below the chin (mm)."""
     pre = folder / "results" / "preprocessed" / scan
     head = io.load_mesh(pre / "head.ply", scan)
     fit = io.load_mesh(folder / "results" / "fits" / scan / "mesh.ply", scan)
@@ -94,6 +94,7 @@ def fit_below_scan(folder: Path, scan: str, points: int = 100_000) -> dict[str, 
         "below_%": 100.0 * below.mean(),
         "fit_to_scan_mm": float(dist.mean()),
         "fit_to_scan_above_mm": float(dist[~below].mean()),
+        "fit_to_scan_below_mm": float(dist[below].mean()) if below.any() else float("nan"),
         "scan_end_mm": depth_below_chin(head.vertices, face) * mm,
         "fit_end_mm": depth_below_chin(fit.vertices, face) * mm,
     }

@@ -137,7 +137,11 @@ def test_quality_benchmark_runs_at_tiny_size(tmp_path):
     assert all(end[s][1] <= 150.0 + 1e-6 for s in off)
     for scan in q["test_scans"]:
         r = ends["fits"][scan]
-        assert 0 <= r["below_%"] <= 100 and r["fit_to_scan_above_mm"] <= r["fit_to_scan_mm"] + 1e-9
+        # the whole fit's mean distance is the area-weighted mean of its parts above and below
+        w = r["below_%"] / 100
+        assert 0 <= w <= 1
+        below = r["fit_to_scan_below_mm"] if w > 0 else 0.0
+        assert np.isclose(r["fit_to_scan_mm"], (1 - w) * r["fit_to_scan_above_mm"] + w * below)
         assert 10 < r["scan_end_mm"] < 300
 
 
