@@ -19,13 +19,13 @@ second cut at the neck.
    neck is kept down to the plane at the front. The cut follows the head's axes, so a head tilted
    forward or back moves it with the face, and the cut's axis is then tilted to the neck's
    own (the tilt of smallest sections); a short neck gives a section just below the chin.
-3. The end (ours; ``neck_end_mm``, off by default): everything more than that far below the
-   eye corners (their centroid, along the head's up axis) goes, so that every head ends at the
-   same place in the head's own frame, the frame the model is trained in, whatever its
-   expression (an open mouth moves the chin, not the eyes). Without it the end follows how
-   fast each neck widens below its narrowest section (49-110 mm below the chin over the 36
-   training heads of ``bench/quality.py``): a model trained on such heads learns an average
-   end, and a fit cannot tell where its scan stops.
+3. The end (ours; ``neck_end_mm``: off here, 160 mm in ``config/config.yaml``): everything
+   more than that far below the eye corners (their centroid, along the head's up axis) goes,
+   so that every head ends at the same place in the head's own frame, the frame the model is
+   trained in, whatever its expression (an open mouth moves the chin, not the eyes). Without
+   it the end follows how fast each neck widens below its narrowest section (49-110 mm below
+   the chin over the 36 training heads of ``bench/quality.py``): a model trained on such heads
+   learns an average end, and a fit cannot tell where its scan stops.
 4. The connected piece holding the nose tip is kept (and pieces of at least
    ``min_piece_fraction`` of its size); everything else (debris, the part of the bust's closed
    bottom left inside the neck) is dropped.

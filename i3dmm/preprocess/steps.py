@@ -114,8 +114,8 @@ def run_crop(
         if tex is not None:
             tex = transfer_face_tex_coords(mesh.vertices, mesh.faces, tex, v, f, 1e-3 / unit_mm)
         io.write_texture(out_texture, tex, texture_image(mesh), len(f))
-    height = float(np.ptp(((v - lm[7] / unit_mm) @ _up(lm)) * unit_mm))
-    end = float(below_chin(v, lm[:8] / unit_mm).max()) * unit_mm
+    depth = below_chin(v, lm[:8] / unit_mm) * unit_mm  # (V,) mm below the chin, head up axis
+    height, end = float(np.ptp(depth)), float(depth.max())
     neck = (
         "no neck section found"
         if cut is None
@@ -134,13 +134,6 @@ def run_crop(
         neck,
     )
     return out_mesh
-
-
-def _up(lm: np.ndarray) -> np.ndarray:
-    """The head's up axis from the lifted landmarks (16, 3)."""
-    from i3dmm.preprocess.crop import head_frame
-
-    return head_frame(lm[:8])[1]
 
 
 def _scale_matrix(s: float) -> np.ndarray:
