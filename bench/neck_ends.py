@@ -9,10 +9,9 @@ a run with ``--sheet`` its scan sheet (the demo: ``results/synth/scans.tsv``). P
 
 - for the crop without the neck cut, with it at each ``--margins`` value (``neck_margin``) and
   at each ``--ends`` value (``neck_end_mm``; every other crop setting from
-  ``DIR/config/config.yaml``): the lowest kept point of every
-  scan's crop below its chin along the head's up axis (mm), as mean / std / range over the
-  training scans and the test scans, and how often the narrowest neck section was found at each
-  level;
+  ``DIR/config/config.yaml``): the lowest kept point of every scan's crop below its chin and
+  below its eye corners along the head's up axis (mm), as mean / std / range over the training
+  scans and the test scans, and how often the narrowest neck section was found at each level;
 - for every test scan: the share of its fit's surface below the scan's lowest point along the
   head's up axis, and the fit -> scan distance (mm) over the whole fit and over the part above.
 """
@@ -35,14 +34,12 @@ sys.path.insert(0, str(ROOT))
 
 from i3dmm import io  # noqa: E402
 from i3dmm.config import from_mapping  # noqa: E402
-from i3dmm.contract import CHIN  # noqa: E402
 from i3dmm.preprocess.closing import merge_duplicates  # noqa: E402
 from i3dmm.preprocess.crop import (  # noqa: E402
     CropConfig,
     below_chin,
     below_eyes,
     crop_bust,
-    head_frame,
 )
 from i3dmm.preprocess.steps import read_lifted  # noqa: E402
 
@@ -85,10 +82,9 @@ def fit_below_scan(folder: Path, scan: str, points: int = 100_000) -> dict[str, 
     fit = io.load_mesh(folder / "results" / "fits" / scan / "mesh.ply", scan)
     mm = float(io.read_json(pre / "transform.json")["mm_per_unit"])
     face = np.asarray(io.read_json(pre / "landmarks.json")["landmarks"], dtype=float)[:8]
-    _, up, _ = head_frame(face)
     g = trimesh.sample.sample_surface(head, points, seed=0)[0]
     p = trimesh.sample.sample_surface(fit, points, seed=0)[0]
-    below = (p - face[CHIN]) @ up < ((g - face[CHIN]) @ up).min()
+    below = below_chin(p, face) > below_chin(g, face).max()
     dist = cKDTree(g).query(p)[0] * mm
     return {
         "below_%": 100.0 * below.mean(),

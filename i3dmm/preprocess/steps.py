@@ -106,7 +106,8 @@ def run_crop(
     lm, unit_mm = read_lifted(scan, lifted_path)
     colors = vertex_colors(mesh, grey=GREY)
     v, f, c = merge_duplicates(mesh.vertices, mesh.faces, colors, 1e-4 / unit_mm)
-    v, f, c, cut = crop_bust(scan, v, f, c, lm[:8] / unit_mm, cfg, unit_mm)
+    face = lm[:8] / unit_mm  # (8, 3) in mesh units
+    v, f, c, cut = crop_bust(scan, v, f, c, face, cfg, unit_mm)
     out_mesh = trimesh.Trimesh(vertices=v, faces=f, vertex_colors=c, process=False)
     io.write_mesh(out, out_mesh)
     if out_texture is not None:
@@ -114,7 +115,7 @@ def run_crop(
         if tex is not None:
             tex = transfer_face_tex_coords(mesh.vertices, mesh.faces, tex, v, f, 1e-3 / unit_mm)
         io.write_texture(out_texture, tex, texture_image(mesh), len(f))
-    depth = below_chin(v, lm[:8] / unit_mm) * unit_mm  # (V,) mm below the chin, head up axis
+    depth = below_chin(v, face) * unit_mm  # (V,) mm below the chin, head up axis
     height, end = float(np.ptp(depth)), float(depth.max())
     neck = (
         "no neck section found"
