@@ -34,14 +34,13 @@ sys.path.insert(0, str(ROOT))
 
 from i3dmm import io  # noqa: E402
 from i3dmm.config import from_mapping  # noqa: E402
-from i3dmm.preprocess.closing import merge_duplicates  # noqa: E402
 from i3dmm.preprocess.crop import (  # noqa: E402
     CropConfig,
     below_chin,
     below_eyes,
     crop_bust,
 )
-from i3dmm.preprocess.steps import read_lifted  # noqa: E402
+from i3dmm.preprocess.steps import load_crop_input  # noqa: E402
 
 
 def depth_below_chin(vertices: np.ndarray, face: np.ndarray) -> float:
@@ -59,12 +58,10 @@ def crop_ends(
     out = {}
     for row in sheet.to_dict("records"):
         scan = row["scan"]
-        mesh = io.load_mesh(row["mesh"], scan)
-        lm, unit_mm = read_lifted(scan, folder / "results" / "landmarks" / f"{scan}.json")
-        face = lm[:8] / unit_mm
-        grey = np.zeros(mesh.vertices.shape, np.uint8)
-        v, f, c = merge_duplicates(mesh.vertices, mesh.faces, grey, 1e-4 / unit_mm)
-        kept, _, _, cut = crop_bust(scan, v, f, c, face, cfg, unit_mm)
+        lifted = folder / "results" / "landmarks" / f"{scan}.json"
+        raw = load_crop_input(scan, row["mesh"], lifted, colors=False)
+        face, unit_mm = raw.face, raw.unit_mm
+        kept, _, _, cut = crop_bust(scan, raw.vertices, raw.faces, raw.colors, face, cfg, unit_mm)
         out[scan] = (
             depth_below_chin(kept, face) * unit_mm,
             float(below_eyes(kept, face).max()) * unit_mm,

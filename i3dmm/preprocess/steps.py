@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import os
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -39,6 +40,9 @@ from i3dmm.preprocess.crop import CropConfig, below_chin, crop_bust
 from i3dmm.preprocess.icp import FacePatch, refine_register, rigid_face_patch
 from i3dmm.preprocess.landmarks import LandmarkConfig, detect_face_2d, lift_landmarks
 from i3dmm.preprocess.qa import QAConfig
+
+if TYPE_CHECKING:
+    import trimesh
 
 log = logging.getLogger(__name__)
 PathLike = str | os.PathLike
@@ -88,6 +92,34 @@ def read_lifted(scan: str, path: PathLike) -> tuple[np.ndarray, float]:
     return lm, UNITS_TO_MM[data.get("mesh_units", "mm")]
 
 
+@dataclass(frozen=True)
+class CropInput:
+    """What :func:`i3dmm.preprocess.crop.crop_bust` takes, for one raw scan: the raw mesh
+    (kept for its texture), its vertices (V, 3) and faces (F, 3) with duplicate vertices merged,
+    their RGB (V, 3) uint8, the 8 face landmarks (8, 3) in mesh units and mm per mesh unit."""
+
+    mesh: trimesh.Trimesh
+    vertices: np.ndarray
+    faces: np.ndarray
+    colors: np.ndarray
+    face: np.ndarray
+    unit_mm: float
+
+
+def load_crop_input(
+    scan: str, mesh_path: PathLike, lifted_path: PathLike, colors: bool = True
+) -> CropInput:
+    """Raw mesh + lifted landmarks JSON -> :class:`CropInput`; ``colors=False`` leaves the
+    vertices grey (0) instead of sampling the texture, for callers that keep only geometry."""
+    from i3dmm.preprocess.closing import merge_duplicates
+
+    mesh = io.load_mesh(mesh_path, scan)
+    lm, unit_mm = read_lifted(scan, lifted_path)
+    rgb = vertex_colors(mesh, grey=GREY) if colors else np.zeros(mesh.vertices.shape, np.uint8)
+    v, f, c = merge_duplicates(mesh.vertices, mesh.faces, rgb, 1e-4 / unit_mm)
+    return CropInput(mesh, v, f, c, lm[:8] / unit_mm, unit_mm)
+
+
 def run_crop(
     scan: str,
     mesh_path: PathLike,
@@ -100,14 +132,9 @@ def run_crop(
     vertices) and, with ``out_texture``, its texture file (:func:`i3dmm.io.write_texture`)."""
     import trimesh
 
-    from i3dmm.preprocess.closing import merge_duplicates
-
-    mesh = io.load_mesh(mesh_path, scan)
-    lm, unit_mm = read_lifted(scan, lifted_path)
-    colors = vertex_colors(mesh, grey=GREY)
-    v, f, c = merge_duplicates(mesh.vertices, mesh.faces, colors, 1e-4 / unit_mm)
-    face = lm[:8] / unit_mm  # (8, 3) in mesh units
-    v, f, c, cut = crop_bust(scan, v, f, c, face, cfg, unit_mm)
+    raw = load_crop_input(scan, mesh_path, lifted_path)
+    mesh, face, unit_mm = raw.mesh, raw.face, raw.unit_mm
+    v, f, c, cut = crop_bust(scan, raw.vertices, raw.faces, raw.colors, face, cfg, unit_mm)
     out_mesh = trimesh.Trimesh(vertices=v, faces=f, vertex_colors=c, process=False)
     io.write_mesh(out, out_mesh)
     if out_texture is not None:
