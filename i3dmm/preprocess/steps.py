@@ -109,8 +109,8 @@ class CropInput:
 def load_crop_input(
     scan: str, mesh_path: PathLike, lifted_path: PathLike, colors: bool = True
 ) -> CropInput:
-    """Raw mesh + lifted landmarks JSON -> :class:`CropInput`; ``colors=False`` leaves the
-    vertices grey (0) instead of sampling the texture, for callers that keep only geometry."""
+    """Raw mesh + lifted landmarks JSON -> :class:`CropInput`; ``colors=False`` sets every
+    vertex colour to 0 instead of sampling the texture, for callers that keep only geometry."""
     from i3dmm.preprocess.closing import merge_duplicates
 
     mesh = io.load_mesh(mesh_path, scan)
