@@ -25,11 +25,9 @@ import trimesh
 
 from i3dmm.io import load_mesh, read_landmarks
 from i3dmm.sampling import SamplingConfig, sample_scan
+from i3dmm.synthetic.ict import FACE_LANDMARK_IDS, LEFT_EAR_IDS, RIGHT_EAR_IDS
 
 ICT = Path(__file__).resolve().parents[2] / "shared" / "data" / "ict-facekit"
-#: ICT-FaceKit vertex ids of the 16 landmarks (../shared/data/README.md).
-ICT_LANDMARKS = [1507, 1528, 3742, 3721, 4857, 5708, 6213, 966]
-ICT_EARS = [6844, 6720, 7065, 6836, 7571, 7447, 7792, 7563]
 
 
 def _cap_boundary(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -76,7 +74,7 @@ def ict_head() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     f = np.array(tris)
     used = np.unique(f)
     v, f = v[: used.max() + 1], f  # the skin uses the first vertices only
-    landmarks = v[ICT_LANDMARKS + ICT_EARS]
+    landmarks = v[[*FACE_LANDMARK_IDS, *LEFT_EAR_IDS, *RIGHT_EAR_IDS]]
     v, f = _cap_boundary(v, f)
     return v, f, landmarks
 

@@ -7,14 +7,13 @@ import numpy as np
 import pandas as pd
 import pytest
 import trimesh
-from preprocess_shapes import HEAD_FACE, write_scan
-from workflow_utils import copy_project, snakemake
-from workflow_utils import planned_jobs as _planned_jobs
 
 from i3dmm import io
 from i3dmm.geometry.transforms import apply, procrustes
+from tests.support.shapes import HEAD_FACE, write_scan
+from tests.support.workflow import copy_project, snakemake
+from tests.support.workflow import planned_jobs as _planned_jobs
 
-ROOT = Path(__file__).resolve().parents[1]
 TARGETS = ["results/qa/preprocess.tsv", "results/qa/preprocess_grid.png"]
 
 

@@ -6,7 +6,7 @@ report per scan: the error (if a step raised), else whether the closed head is w
 consistently wound, of positive volume and in one piece, and whether the crop kept shoulder
 vertices (generator ``v >= NECK_V[1]``) or lost head vertices (``v <= NECK_V[0]``).
 
-    PYTHONPATH=$PWD python tests/preprocess_defects_probe.py /tmp/probe [class ...]
+    PYTHONPATH=$PWD python bench/preprocess_defects_probe.py /tmp/probe [class ...]
 """
 
 import dataclasses
@@ -15,11 +15,11 @@ import traceback
 from pathlib import Path
 
 import numpy as np
-from preprocess_synth import align_folder
 
 from i3dmm import io
 from i3dmm.synthetic.defects import DEFECT_CLASSES, DefectRates
 from i3dmm.synthetic.generator import NECK_V, SynthConfig, generate_dataset
+from tests.support.synth_data import align_folder
 
 NONE = DefectRates(**{k: 0.0 for k in DEFECT_CLASSES})
 CASES = ("clean", *DEFECT_CLASSES, "floaters", "tilt_forward", "tilt_back", "default")

@@ -4,7 +4,7 @@ The data lives outside the repository (``../shared/data``, see its README; never
 and the tests skip where it is absent. Each test builds a raw scan in the contract of
 ``config/README.md`` from it (millimetres or centimetres, a random pose, a front photo rendered
 with its camera, landmarks detected by dlib or given as ``face_3d``) and registers it against
-the small generator training set of :mod:`preprocess_synth`.
+the small generator training set of :mod:`tests.support.synth_data`.
 """
 
 import json
@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
-from preprocess_synth import preprocessed
 from scipy.spatial.transform import Rotation
 
 from i3dmm import io
@@ -23,10 +22,12 @@ from i3dmm.preprocess.landmarks import LandmarkConfig
 from i3dmm.preprocess.steps import PreprocessConfig, run_close, run_crop, run_lift, run_register
 from i3dmm.render import look_at_camera, render_mesh
 from i3dmm.sampling import SamplingConfig, run_sample
+from i3dmm.synthetic.ict import FACE_LANDMARK_IDS, LEFT_EAR_IDS, RIGHT_EAR_IDS
+from tests.support import SHARED_DATA
+from tests.support.synth_data import preprocessed
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-LPS = DATA / "lee-perry-smith"
-ICT = DATA / "ict-facekit"
+LPS = SHARED_DATA / "lee-perry-smith"
+ICT = SHARED_DATA / "ict-facekit"
 
 #: Millimetres per unit of LeePerrySmith.glb (the data README: measured by fitting the ICT model).
 LPS_MM = 50.9
@@ -46,10 +47,6 @@ LPS_FACE = np.array(
         [-3.7, -25.7, 102.9],
     ]
 )
-#: ICT-FaceKit face landmark vertex ids in our order (the data README).
-ICT_FACE = [1507, 1528, 3742, 3721, 4857, 5708, 6213, 966]
-ICT_LEFT_EAR = [6844, 6720, 7065, 6836]
-ICT_RIGHT_EAR = [7571, 7447, 7792, 7563]
 #: Vertices 0-11247 are the ICT skin (face, ears, head and neck); the rest is inside.
 ICT_SKIN = 11248
 
@@ -234,8 +231,8 @@ def ict_head(seed: int) -> tuple[trimesh.Trimesh, np.ndarray, np.ndarray]:
     mesh = trimesh.Trimesh(
         verts[:ICT_SKIN], skin, vertex_colors=colors[:ICT_SKIN].astype(np.uint8), process=False
     )
-    ears = verts[ICT_LEFT_EAR + ICT_RIGHT_EAR]
-    return mesh, verts[ICT_FACE], ears
+    ears = verts[[*LEFT_EAR_IDS, *RIGHT_EAR_IDS]]
+    return mesh, verts[list(FACE_LANDMARK_IDS)], ears
 
 
 @ict_needed

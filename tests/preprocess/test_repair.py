@@ -14,7 +14,7 @@ GREY = 150
 def open_head(n_around: int = 40):
     """A capsule-like 'head' (mm, y up): a sphere of radius 80 on a neck of radius 45 that is
     open at y = -120. Returns vertices (V, 3), faces (F, 3) (outward), colours (V, 3)."""
-    from preprocess_shapes import revolution
+    from tests.support.shapes import revolution
 
     def radius(y):
         if y > -20:

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 import torch
 import trimesh
-from tiny_models import tiny_config
 
 from i3dmm.apps.annotation import landmark_errors
 from i3dmm.apps.common import AppsConfig
@@ -25,15 +24,10 @@ from i3dmm.config import from_mapping
 from i3dmm.inference import correspond as cr
 from i3dmm.inference.extract import ExtractConfig, extract_model_mesh
 from i3dmm.model.networks import I3DMM
+from tests.support import ROOT
+from tests.support.tiny_models import tiny_config
 
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny networks run much faster on one thread on a shared machine."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 DIMS = dict(geo_id_dim=4, geo_ex_dim=3, geo_h_dim=2, col_id_dim=4, col_h_dim=2)
@@ -586,15 +580,13 @@ def test_default_pairs_prefer_another_subject():
 
 
 def test_demo_figures_have_tiles_of_at_least_256_pixels(checkpoint, tmp_path):
-    from pathlib import Path
 
     from i3dmm import io
     from i3dmm.apps.samples import run_sampling
     from i3dmm.config import load_yaml
     from i3dmm.inference.extract import ExtractConfig
 
-    root = Path(__file__).resolve().parents[1]
-    cfg = from_mapping(AppsConfig, load_yaml(root / "config" / "config.yaml")["apps"])
+    cfg = from_mapping(AppsConfig, load_yaml(ROOT / "config" / "config.yaml")["apps"])
     assert cfg.image_size >= 256 and cfg.renderer == "raycast"
     ext = ExtractConfig(resolution=32, coarse_resolution=16)
     meshes = [str(tmp_path / "m.ply")]

@@ -7,7 +7,6 @@ that need it skip without it.
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,9 +24,9 @@ from i3dmm.synthetic.ict import (
     skin_model,
     skin_triangles,
 )
+from tests.support import ROOT, SHARED_DATA
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data" / "ict-facekit"
+DATA = SHARED_DATA / "ict-facekit"
 needs_data = pytest.mark.skipif(
     not (DATA / "ict_model.npz").exists(), reason="ICT-FaceKit data (../shared/data) absent"
 )

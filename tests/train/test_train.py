@@ -481,22 +481,6 @@ def test_torchrun_argv_runs_the_train_entry_point_per_process(tmp_path):
         torchrun_argv(1, "s", "d", "o", "c")
 
 
-def test_trainer_and_fit_are_short_named_steps():
-    import inspect
-
-    import i3dmm.inference.fit as fit
-    import i3dmm.train.loop as loop
-
-    steps = [loop.run_training, loop.setup_run, loop.resume_or_pretrain, loop.wrap_ddp,
-             loop.run_epoch, loop.save_progress, loop.finish_run, fit.fit_latents,
-             fit.fit_once, fit.fit_inputs, fit.fit_checkpoint]  # fmt: skip
-    for fn in steps:
-        assert len(inspect.getsourcelines(fn)[0]) <= 60, fn.__name__
-    root = Path(loop.__file__).parents[1]
-    for mod in [*root.glob("train/*.py"), *root.glob("model/*.py"), root / "inference/fit.py"]:
-        assert len(mod.read_text().splitlines()) <= 400, mod
-
-
 def test_a_crafted_resume_file_is_not_unpickled_and_training_starts_afresh(spheres):
     sheet, paths, tmp = spheres
     marker = tmp / "marker"

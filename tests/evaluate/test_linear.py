@@ -3,8 +3,6 @@ other units is fitted back (ICT-FaceKit where it is available, an analytic model
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import trimesh
@@ -13,13 +11,10 @@ from scipy.spatial.transform import Rotation
 from i3dmm.evaluate.linear import fit_linear_model, linear_model
 from i3dmm.evaluate.metrics import sample_surface
 from i3dmm.geometry.transforms import similarity_procrustes
+from i3dmm.synthetic.ict import FACE_LANDMARK_IDS, LEFT_EAR_IDS, RIGHT_EAR_IDS, SKIN_FACES
+from tests.support import SHARED_DATA
 
-ICT = Path(__file__).resolve().parents[2] / "shared" / "data" / "ict-facekit"
-#: ICT-FaceKit vertex ids of our 8 face landmarks and 8 ear landmarks (data README).
-ICT_FACE = [1507, 1528, 3742, 3721, 4857, 5708, 6213, 966]
-ICT_EARS = [6844, 6720, 7065, 6836, 7571, 7447, 7792, 7563]
-#: Skin: the first 14034 faces of the OBJ (quads and triangles).
-ICT_SKIN_FACES = 14034
+ICT = SHARED_DATA / "ict-facekit"
 
 
 def point_to_surface_chamfer(a: tuple, b: tuple, n: int = 50000) -> float:
@@ -47,7 +42,7 @@ def random_pose(rng, scale: float):
 
 def ict_skin_model(n_modes: int) -> dict[str, np.ndarray]:
     """The ICT-FaceKit skin as a linear model file's arrays (read at run time, centimetres)."""
-    tris, left = [], ICT_SKIN_FACES
+    tris, left = [], SKIN_FACES
     for line in (ICT / "generic_neutral_mesh.obj").read_text().splitlines():
         if line.startswith("f "):
             ids = [int(t.split("/")[0]) - 1 for t in line.split()[1:]]
@@ -64,7 +59,7 @@ def ict_skin_model(n_modes: int) -> dict[str, np.ndarray]:
         "mean": d["neutral"][used],
         "modes": d["id_modes"][:n_modes, used],
         "faces": remap[faces],
-        "landmarks": remap[ICT_FACE + ICT_EARS],
+        "landmarks": remap[[*FACE_LANDMARK_IDS, *LEFT_EAR_IDS, *RIGHT_EAR_IDS]],
     }
 
 
@@ -138,9 +133,8 @@ def test_linear_model_file_is_checked():
 
 def test_workflow_runs_the_linear_baseline_where_a_model_file_is_configured(tmp_path):
     """A model file in evaluate.linear_model adds baseline_linear jobs and 'linear' metrics."""
-    from workflow_utils import ROOT, copy_project, planned_jobs, snakemake
-
     from i3dmm import io
+    from tests.support.workflow import ROOT, copy_project, planned_jobs, snakemake
 
     copy_project(tmp_path)
     tiny = ["--configfile", str(tmp_path / "config" / "config.yaml"), str(ROOT / "tests/tiny.yaml")]

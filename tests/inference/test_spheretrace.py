@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 import torch
 import trimesh
-from tiny_models import tiny_config
 
 from i3dmm.inference.extract import marching_cubes
 from i3dmm.inference.spheretrace import (
@@ -20,6 +19,7 @@ from i3dmm.inference.spheretrace import (
     trace_image,
 )
 from i3dmm.render import render_mesh
+from tests.support.tiny_models import tiny_config
 
 CENTRE = torch.tensor([0.1, -0.05, 0.0])
 RADIUS = 0.5

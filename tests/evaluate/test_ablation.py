@@ -2,7 +2,6 @@ import importlib.util
 
 import pandas as pd
 import pytest
-from workflow_utils import copy_project, planned_jobs
 
 from i3dmm.evaluate.ablation import (
     ablation_markdown,
@@ -11,6 +10,7 @@ from i3dmm.evaluate.ablation import (
     transfer_medians,
     variant_section,
 )
+from tests.support.workflow import copy_project, planned_jobs
 
 VARIANTS = {
     "uniform_sampling": {"sampling": {"landmark_ratio": 0.0}},

@@ -5,7 +5,6 @@ import importlib.util
 
 import numpy as np
 import pytest
-from preprocess_synth import preprocessed, sheet, synth_dataset, truth
 from scipy.spatial import cKDTree
 
 from i3dmm import io
@@ -15,6 +14,7 @@ from i3dmm.preprocess.crop import crop_plane
 from i3dmm.preprocess.icp import rigid_face_patch
 from i3dmm.preprocess.landmarks import LandmarkConfig, detect_face_2d, lift_landmarks
 from i3dmm.preprocess.steps import read_lifted
+from tests.support.synth_data import preprocessed, sheet, synth_dataset, truth
 
 pytest.importorskip("i3dmm.synthetic.generator")
 

@@ -228,8 +228,9 @@ MIRRORED = [3, 2, 1, 0, 4, 6, 5, 7]  # the contract's order with the subject's l
 
 
 def test_face_handedness_signs_on_a_rotated_face():
-    from preprocess_shapes import HEAD_FACE  # x = subject's left, y up, z forward
     from scipy.spatial.transform import Rotation
+
+    from tests.support.shapes import HEAD_FACE  # x = subject's left, y up, z forward
 
     R = Rotation.from_euler("xyz", [20, -70, 140], degrees=True).as_matrix()
     face = HEAD_FACE @ R.T + [300.0, -20.0, 5.0]

@@ -4,11 +4,11 @@ import numpy as np
 import pandas as pd
 import pytest
 import trimesh
-from preprocess_shapes import HEAD_FACE
 
 from i3dmm import io
 from i3dmm.geometry.transforms import apply, procrustes
 from i3dmm.preprocess.qa import QAConfig, head_row, run_qa_status, status_row
+from tests.support.shapes import HEAD_FACE
 
 MIRRORED = [3, 2, 1, 0, 4, 6, 5, 7]
 

@@ -5,7 +5,6 @@ import os
 import pandas as pd
 import pytest
 import torch
-from tiny_models import tiny_config
 
 from i3dmm import io
 from i3dmm.inference.fit import FitConfig, FitResult, latents_record
@@ -16,6 +15,7 @@ from i3dmm.model.networks import I3DMM
 from i3dmm.train.config import TrainConfig
 from i3dmm.train.module import TrainModule, make_optimizer, train_step
 from i3dmm.train.resume import checkpoint_record, config_copy
+from tests.support.tiny_models import tiny_config
 
 TINY = tiny_config()
 

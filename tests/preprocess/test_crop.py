@@ -4,12 +4,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from preprocess_shapes import HEAD_FACE, head_mesh
 
 from i3dmm.contract import ScanError
 from i3dmm.geometry.pieces import face_pieces
 from i3dmm.geometry.transforms import apply, rigid
 from i3dmm.preprocess.crop import CropConfig, crop_bust, crop_head, crop_plane
+from tests.support.shapes import HEAD_FACE, head_mesh
 
 
 def test_crop_plane_matches_the_paper_definition():
@@ -57,10 +57,10 @@ def test_crop_config_is_checked():
 
 
 def short_neck_bust():
-    """The head of preprocess_shapes on a short neck (radius 55 mm) with shoulders widening
+    """The head of tests.support.shapes on a short neck (radius 55 mm) with shoulders widening
     from 35 mm under the chin (y = -110) to 400 mm across, below the paper's plane at the
     front but far above it behind the neck."""
-    from preprocess_shapes import head_radius, revolution
+    from tests.support.shapes import head_radius, revolution
 
     def radius(y):
         return head_radius(y) if y > -110 else min(55.0 + 4.0 * (-110.0 - y), 200.0)

@@ -17,8 +17,7 @@ from i3dmm.evaluate.metrics import EvaluateConfig, mesh_metrics
 from i3dmm.geometry.frame import OFFICIAL_EYE_SPAN_UNITS, eye_span, mm_to_units
 from i3dmm.preprocess.align import AlignConfig, dataset_scale
 from i3dmm.sampling import KIND_LANDMARK, SamplingConfig, landmark_centres, sample_scan
-
-ROOT = Path(__file__).resolve().parents[1]
+from tests.support import ROOT
 
 
 def read_yaml(path):
@@ -119,10 +118,9 @@ def test_paper_frame_puts_generator_faces_at_the_official_size(tmp_path):
     """paper.yaml's alignment on generator heads: outer eye corners 0.329 +- 0.01 units apart
     after normalisation, and the heads well inside the cube (they reach about +-0.6: our
     crop keeps more neck than the official data, whose heads lie within about +-0.45)."""
-    from preprocess_synth import sheet, synth_dataset
-
     from i3dmm.preprocess.landmarks import LandmarkConfig
     from i3dmm.preprocess.steps import CloseConfig, run_align, run_close, run_crop, run_lift
+    from tests.support.synth_data import sheet, synth_dataset
 
     paper = read_yaml(ROOT / "config" / "paper.yaml")["preprocess"]["align"]
     cfg = from_mapping(AlignConfig, {**paper, "refine": "none"}, prefix="preprocess.align.")

@@ -6,7 +6,6 @@ import json
 import numpy as np
 import trimesh
 from PIL import Image
-from preprocess_shapes import HEAD_FACE, head_mesh
 
 from i3dmm import io
 from i3dmm.geometry.colors import bilinear_sample, surface_colors, transfer_face_tex_coords
@@ -14,6 +13,7 @@ from i3dmm.geometry.surface import query_surface
 from i3dmm.preprocess.landmarks import LandmarkConfig
 from i3dmm.preprocess.steps import PreprocessConfig, run_close, run_crop, run_lift
 from i3dmm.sampling import KIND_UNIFORM, SamplingConfig, run_sample
+from tests.support.shapes import HEAD_FACE, head_mesh
 
 QUAD = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]])
 QUAD_FACES = np.array([[0, 1, 2], [0, 2, 3]])
@@ -65,7 +65,7 @@ def checker_uv(points):
 
 
 def checker_scan(root, squares=32, size=256):
-    """The analytic head of preprocess_shapes with a black-and-white checkerboard texture
+    """The analytic head of tests.support.shapes with a black-and-white checkerboard texture
     mapped by a front projection (u from x, v from y): squares of about 6 x 14 mm, the size
     of the mesh's triangles, so that colours at the vertices blur them."""
     v, f = head_mesh()

@@ -488,8 +488,7 @@ def defective(tmp_path_factory):
 
 
 def test_defects_occur_at_the_configured_rates(defective):
-    from mesh_census import census
-
+    from bench.mesh_census import census
     from i3dmm.synthetic.defects import DEFECT_CLASSES
 
     cfg, out, sheet = defective

@@ -16,6 +16,7 @@ import torch
 import trimesh
 
 from i3dmm import io
+from tests.support import ROOT
 
 CHROMIUM = "/usr/bin/chromium"
 FLAGS = [
@@ -63,7 +64,8 @@ def built(tmp_path_factory):
     import pandas as pd
     from test_apps import write_tiny_checkpoint
     from test_preprocess_workflow import BASE, TARGETS, make_project
-    from workflow_utils import snakemake
+
+    from tests.support.workflow import snakemake
 
     tmp = tmp_path_factory.mktemp("viewer")
     make_project(tmp, BASE)
@@ -295,7 +297,8 @@ def test_each_page_renders_a_non_blank_3d_view(browser, server):
 def test_click_places_an_ear_landmark_and_save_moves_only_that_scan(browser, server, built):
     import open3d as o3d
     from test_preprocess_workflow import TARGETS
-    from workflow_utils import planned_jobs
+
+    from tests.support.workflow import planned_jobs
 
     page, _ = open_page(browser, server, "scans")
     page.click("tr.scan[data-scan=t0]")
@@ -359,7 +362,7 @@ def test_cli_view_serves_the_project_on_localhost(built):
     args = build_parser().parse_args(["view", "--config", "c.yaml", "--port", "9001"])
     assert args.port == 9001 and args.host is None and args.func.__name__ == "_view"
     cmd = [sys.executable, "-m", "i3dmm.cli", "view", "--config", "config/config.yaml"]
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
         [*cmd, "--port", "0"], cwd=built, env=env, stdout=subprocess.PIPE, text=True
     )

@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 import trimesh
-from preprocess_shapes import HEAD_FACE, head_mesh, revolution
 
 from i3dmm.contract import ScanError
 from i3dmm.geometry.pieces import submesh
@@ -19,6 +18,8 @@ from i3dmm.preprocess.closing import (
     repair,
 )
 from i3dmm.preprocess.crop import CropConfig, crop_head
+from tests.support import ROOT
+from tests.support.shapes import HEAD_FACE, head_mesh, revolution
 
 
 def tilted_cylinder(radius=50.0, n=48):
@@ -124,13 +125,12 @@ def test_head_that_does_not_fit_the_cube_is_an_error():
 
 @pytest.mark.parametrize("config", ["config.yaml", "paper.yaml"])
 def test_test_heads_20_percent_larger_than_every_training_head_fit_the_cube(config):
-    from pathlib import Path
 
     import yaml
 
     from i3dmm.preprocess.align import AlignConfig, dataset_scale
 
-    doc = yaml.safe_load((Path(__file__).parents[1] / "config" / config).read_text())
+    doc = yaml.safe_load((ROOT / "config" / config).read_text())
     cfg = AlignConfig(cube_margin=doc["preprocess"]["align"]["cube_margin"])
     v, f = head_mesh()
     v = v - v.mean(axis=0)

@@ -4,9 +4,9 @@ import shutil
 
 import pandas as pd
 import pytest
-from workflow_utils import ROOT, copy_project, planned_jobs, snakemake
 
 from i3dmm import io
+from tests.support.workflow import ROOT, copy_project, planned_jobs, snakemake
 
 
 def test_lint_is_clean(tmp_path):
