@@ -15,11 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from i3dmm import io
-from i3dmm.config import from_mapping, load_yaml
+from i3dmm.config import load_yaml
 from i3dmm.contract import UNITS_TO_MM
-from i3dmm.preprocess.align import AlignConfig, align_scans, relative_error
+from i3dmm.preprocess.align import align_scans, relative_error
 from i3dmm.preprocess.icp import rigid_face_patch
 from i3dmm.preprocess.steps import read_lifted
+from i3dmm.settings import stage_configs
 
 
 def truth(root: Path, scan: str):
@@ -53,7 +54,7 @@ def main() -> None:
     args = parser.parse_args()
     root = args.results
     sheet = io.read_sheet(root / "synth/scans.tsv")
-    cfg = from_mapping(AlignConfig, load_yaml(args.config)["preprocess"]["align"])
+    cfg = stage_configs(load_yaml(args.config))["preprocess"].align
     true = {s: truth(root, s) for s in sheet.index}
     ours = {  # raw mm -> canonical mm, from the workflow's records (raw units -> canonical mm)
         s: np.array(io.read_json(root / f"align/{s}.json")["matrix"]) @ np.diag([1 / u] * 3 + [1])

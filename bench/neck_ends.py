@@ -26,14 +26,13 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-import yaml
 from scipy.spatial import cKDTree
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from i3dmm import io  # noqa: E402
-from i3dmm.config import from_mapping  # noqa: E402
+from i3dmm.config import load_yaml  # noqa: E402
 from i3dmm.preprocess.crop import (  # noqa: E402
     CropConfig,
     below_chin,
@@ -41,6 +40,7 @@ from i3dmm.preprocess.crop import (  # noqa: E402
     crop_bust,
 )
 from i3dmm.preprocess.steps import load_crop_input  # noqa: E402
+from i3dmm.settings import stage_configs  # noqa: E402
 
 
 def depth_below_chin(vertices: np.ndarray, face: np.ndarray) -> float:
@@ -100,8 +100,7 @@ def main(argv=None) -> dict:
     p.add_argument("--ends", type=float, nargs="*", default=[])
     p.add_argument("--sheet", type=Path, default=None, help="scan sheet (DIR/ict/scans.tsv)")
     a = p.parse_args(argv)
-    project = yaml.safe_load((a.folder / "config" / "config.yaml").read_text())
-    base = from_mapping(CropConfig, project["preprocess"]["crop"], prefix="preprocess.crop.")
+    base = stage_configs(load_yaml(a.folder / "config" / "config.yaml"))["preprocess"].crop
     sheet_path = a.sheet or a.folder / "ict" / "scans.tsv"
     sheet = io.read_sheet(sheet_path)
     split = dict(zip(sheet["scan"], sheet["split"], strict=True))

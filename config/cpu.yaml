@@ -1,8 +1,7 @@
-# CPU-hour configuration: about an hour of training on 2 CPU cores for ~40 training scans.
-# An overlay on config/config.yaml (the demo, ~7 min of training): only what differs is here.
+# CPU-hour configuration: 8x the demo's training points for ~40 training scans. An overlay on
+# the demo's values: only what differs is here.
 #   snakemake --cores 2 --configfile config/cpu.yaml ...
 #   .venv/bin/python bench/quality.py --config config/cpu.yaml
-# Measured on the ICT-FaceKit benchmark: config/README.md.
 
 # The paper's 500k SDF samples per scan (the demo: 200k).
 sampling:
@@ -19,14 +18,11 @@ train:
   latent_ramp_epochs: 200
 
 # 2.5x the fitting iterations at 2x the samples, the learning rate scaled back with them.
-# On the benchmark's demo model (bench/README.md): full head 3.26 -> 3.07, face 1.98 -> 1.93 mm.
 fit:
   iterations: 200
   samples_per_step: 4096
   lr: 2.0e-2
 
-# The paper's extraction grid: 1.7 mm cells at this frame's 220 mm per unit. On the benchmark's
-# demo model (bench/README.md) it lowers the correspondence median from 3.83 to 3.36 mm and
-# leaves the Chamfer distances within 0.05 mm, at 2.2x the extraction time.
+# The paper's extraction grid: 1.7 mm cells at the demo frame's 220 mm per unit.
 extract:
   resolution: 256

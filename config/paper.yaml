@@ -1,13 +1,13 @@
-# Paper-scale configuration (sizes and schedules of Yenamandra et al. 2021 and the official code).
-# Use with `snakemake --configfile config/paper.yaml --config scans=PATH/scans.tsv`.
+# Paper-scale configuration (sizes and schedules of Yenamandra et al. 2021 and the official code),
+# an overlay on the defaults: `snakemake --configfile config/paper.yaml --config scans=PATH/scans.tsv`.
+# It pins the paper's values of the model, sampling, training, fitting and extraction (also where
+# they equal the demo's); elsewhere it lists only what differs. `i3dmm config` explains each key.
 
 # The scan sheet (TSV, see config/README.md). The demo generates it with `snakemake synth`.
 scans: results/synth/scans.tsv
 
 # Synthetic raw scans (i3dmm.synthetic): only used by the `synth` rule.
 synth:
-  out: results/synth
-  seed: 0
   # Subjects (the paper: 58 training and 6 test identities, ~50k vertices per scan).
   n_train_subjects: 58
   n_test_subjects: 6
@@ -15,160 +15,31 @@ synth:
   # of the test subjects (never seen in training).
   train_expressions: [neutral, mouth_open, smile, frown, puff, disgust]
   test_expressions: [surprise, pucker, jaw_left, jaw_right]
-  # Extra neutral scans of every training subject in these hairstyles.
-  extra_hairstyles: [cap1, cap2]
-  # Every 3rd subject has long hair; odd short-haired training subjects get a neutral long scan.
-  long_every: 3
-  extra_long: true
   # Mesh and image sizes: vertices per scan (+-10%), texture side, front photo.
   vertices: 50000
   texture_size: 2048
   image_width: 512
   image_height: 640
-  # Surface noise (mm, along the normal) on skin and in hair.
-  noise_mm: 0.25
-  hair_noise_mm: 1.2
-  # Random rigid pose of each raw scan.
-  max_rotation_deg: 30.0
-  max_translation_mm: 100.0
-  # Landmark noise: 2D detections (px per coordinate) and 3D annotations (mm).
-  face_2d_noise_px: 1.0
-  landmark_noise_mm: 1.0
-  # Fractions of scans in centimetres, with face_3d instead of face_2d, with nothing (detect).
-  cm_fraction: 0.1
-  face_3d_fraction: 0.1
-  detect_fraction: 0.0
-  # Up to this many small disconnected debris pieces (floaters 4-40 mm off the surface, half
-  # of them around the head) per scan.
-  debris: 4
-  # Head tilt on the neck (degrees, uniform per scan): [most extended, most flexed]; > 0 bends
-  # the chin towards the chest. Bust proportions (neck length, shoulder height, trapezius) are
-  # drawn per subject from adult ranges (i3dmm/synthetic/shape.py BUST_RANGES, with sources).
-  head_tilt_deg: [-12.0, 20.0]
-  # Scanner defects: the fraction of scans with each (exactly round(fraction * scans), picked
-  # at random per class). Holes are 1 or 2 small openings; topological defects sit on the head.
-  defects:
-    nostril_holes: 0.5          # both nostrils open
-    ear_holes: 0.4              # both ear canals (conchae) open
-    chin_hole: 0.3              # a hole under the chin
-    crown_hole: 0.25            # a hole in the hair at the top of the head
-    neck_openings: 0.15         # 2-3 extra openings in the neck besides the bust bottom
-    closed_bottom: 0.15         # bust bottom capped: watertight unless it has holes
-    nonmanifold_edges: 0.25     # 1-4 edges with three faces (fins)
-    nonmanifold_vertices: 0.25  # 1-3 stray triangles touching the surface at one vertex
-    duplicate_faces: 0.2        # 5-40 repeated faces
-    degenerate_faces: 0.3       # 5-30 zero-area faces
-    flipped_patches: 0.15       # 1-2 patches (8-20 mm) with reversed winding
-
-# Landmark lifting and detection.
-landmarks:
-  # Plausible distance (mm) between the outer eye corners; outside it the scan's 'units' are
-  # wrong or it is not a head.
-  eye_span_mm: [40.0, 160.0]
-  # Plausible bounding-box diagonal (mm) of a raw scan (head, neck and shoulders).
-  mesh_size_mm: [120.0, 2500.0]
-  # Face landmarks whose 2nd singular value is below this fraction of the 1st are collinear.
-  collinear_tol: 0.05
-  # Upsampling steps of dlib's face detector (only for scans without face_2d/face_3d).
-  detector_upsample: 1
 
 # Cropping, rigid alignment, hole closing, normalisation.
 preprocess:
   crop:
-    # Keep the connected piece holding the nose tip, and pieces with >= this fraction of its
-    # faces (1.0: that piece only).
-    min_piece_fraction: 1.0
-    # Fewer vertices than this after cropping is an error.
-    min_vertices: 500
-    # Besides the paper's plane (chin + v/2, normal v), a second cut at the neck (ours; false:
-    # the plane only): the narrowest section between neck_search_mm below the chin (every
-    # neck_step_mm, perpendicular to the head's up axis, smallest half width across) is the
-    # neck; below it only what lies inside the ellipse around its centre (semi-axes
-    # neck_margin x its half width and its depths behind and in front of the centre) and at
-    # most neck_length_mm below it is kept (shoulders, trapezius, collars and hair on the
-    # shoulders go; the throat, under the chin's front, stays down to the plane).
-    neck_cut: true
-    neck_search_mm: [10.0, 90.0]
-    neck_step_mm: 5.0
-    neck_margin: 1.0
-    neck_slack_mm: 0.1  # added to each semi-axis: the narrowest section itself stays
-    neck_length_mm: 100.0
     # A flat end (ours; null: none): nothing more than neck_end_mm below the eye corners (their
     # centroid, along the head's up axis) is kept, so every head ends at the same place in the
     # model's frame whatever its neck or expression (applies with or without neck_cut).
     neck_end_mm: null
-    # The cut's axis: the head's up axis tilted forward or back by up to neck_tilt_deg (steps
-    # of 5), the tilt whose closed sections down to neck_axis_depth_mm below the neck are
-    # smallest (a head tilted on its neck).
-    neck_tilt_deg: 30.0
-    neck_axis_depth_mm: 30.0
   align:
-    # Model origin = centroid of the mean face's 8 landmarks + this offset (mm; x left, y up,
-    # z forward), near the centre of the head.
-    origin_offset_mm: [0.0, -10.0, -85.0]
     # Also use the ear landmarks in the pairwise Procrustes problems (paper: face only).
     use_ears: false
-    # Rotation about x (degrees) from the eye/mouth frame to the head's longitudinal axis.
-    pitch_deg: 0.0
-    # The frame's scale. mm_per_unit: millimetres per model unit (null = computed). The
-    # official frame: eye_span_units puts the mean face's outer eye corners 0.3287 units apart,
-    # as in the official reference face (tarun738/i3DMM model/centroids.txt); on the
-    # generator's heads that is about 270 mm per unit. Every size below that the official code
-    # gives in its units is configured in mm at that scale. The origin stays ours
-    # (origin_offset_mm, near the head's centre): the official reference face's landmark
-    # centroid lies at (0.007, -0.181, 0.342) units, i.e. the official origin is about 50 mm
-    # above and 90 mm behind it, which with our longer neck crop would push the neck towards
-    # the cube's floor (ours: generator heads within about +-0.6 units).
-    mm_per_unit: null
     eye_span_units: 0.3287
-    # Only when neither mm_per_unit nor eye_span_units is set: free space kept inside
-    # [-1, 1]^3 when mm_per_unit is computed (the training heads reach 1 - cube_margin), and
-    # its rounding step (here it rounds the eye-span scale). A test head up to 1 / (1 - cube_margin) times
-    # the largest training head's reach still fits: 0.17 -> 1.20, 20% larger along any axis.
-    # The room costs resolution: mm_per_unit grows by 1 / (1 - cube_margin), and with it every
-    # size given in model units (the SDF clamp, a voxel of the extraction grid = 2 x
-    # mm_per_unit / resolution mm).
-    cube_margin: 0.17
     scale_step_mm: 1.0
     # A scan keeps its previous transform (and close does not re-run) unless its landmarks
     # moved more than tol_mm or its rotation more than tol_deg.
     tol_mm: 0.05
     tol_deg: 0.01
-    # Refinement after the landmark alignment (an addition to the paper, which aligns by
-    # landmarks only): "icp" = robust point-to-plane ICP between every pair of scans on the
-    # rigid face (a ball of refine_radius x eye-chin distance around the eyes and nose,
-    # refine_depth of it behind), re-synchronised with weights (confidence^power); test scans
-    # are refined against every training scan. "none" = landmarks only. On the demo set it
-    # takes the same-head error from median 0.33 / max 1.33 deg to 0.13 / 0.34 deg.
-    refine: icp
-    refine_radius: 0.45
-    refine_depth: 0.2
-    refine_voxel_mm: 2.0
-    refine_kernel_mm: 2.0
-    refine_max_dist_mm: 6.0
-    refine_iterations: 30
-    refine_weight_power: 2.0
-  close:
-    # The flat neck patch lies this far (mm) below the lowest vertex.
-    patch_drop_mm: 0.5
-    # Vertices closer than this (mm) are merged (texture seams) before closing.
-    merge_tol_mm: 1.0e-4
-    # Repair (pymeshlab, before closing): connected pieces with fewer than this fraction of the
-    # largest piece's faces are floaters and dropped (1.0: the largest piece only).
-    min_piece_fraction: 1.0
-    # Holes other than the neck (nostrils, ear canals, under the chin, top of the hair) are
-    # filled up to this perimeter (mm); a larger one is an error naming the scan.
-    max_hole_mm: 250.0
-    # A boundary loop longer than max_hole_mm reaching within this distance (mm) of the
-    # lowest point is another neck opening and gets its own wall and patch.
-    neck_band_mm: 15.0
   qa:
     # Pixel size of each QA view (front, side) and columns of the QA grid.
     size: 256
-    cols: 6
-    # Scans whose face landmarks lie further than this (mm, RMS) from the mean face after
-    # alignment are flagged (residual_ok false) in results/qa/preprocess.tsv.
-    max_residual_mm: 15.0
 
 # SDF + colour samples.
 sampling:
@@ -268,10 +139,7 @@ extract:
   # Distance (model units) beyond which the network's SDF is not metric; null = the clamp the
   # model was trained with (train.clamp_mm in its frame, read from the checkpoint); 0 = exact.
   sdf_clamp: null
-  # Keep only the largest connected piece (ours; off = the paper's plain marching cubes). On
-  # the demo's 4 test fits it takes the full-head Chamfer from 3.221 to 3.092 mm (face 1.796
-  # -> 1.803): it drops floating pieces under the neck cut.
-  largest_component: false
+  largest_component: false  # the paper's plain marching cubes
   # Points per network call, and bf16 autocast (where native, as training's auto).
   batch_points: 65536
   autocast: true
@@ -280,53 +148,21 @@ extract:
 evaluate:
   # Points sampled on each surface (paper: 150000) and their seed.
   points: 150000
-  seed: 0
-  # F-score thresholds (mm): the paper's 0.01 units at the official frame's scale (270 mm per
-  # unit on the generator's heads), then two more.
-  fscore_threshold_mm: 2.7
-  fscore_mm: [1.0, 2.5]
-  # Face region: within face_radius x (eye-chin distance) of the face landmarks' centroid and at
-  # most face_depth x (eye-chin distance) behind it; the mouth interior (within mouth_radius x
-  # mouth width of the mouth centre and more than mouth_depth x width behind it) is left out.
-  face_radius: 0.9
-  face_depth: 0.35
-  mouth_radius: 0.6
-  mouth_depth: 0.1
   # Points per surface used to pick the nearest training scan (baseline b, an oracle: chosen by
   # its Chamfer distance to the test scan itself, aligned to the test landmarks).
   nearest_points: 30000
-  # PCA baseline (c), built from the generator's dense truth correspondences and started from
-  # the test landmarks: components, ICP iterations, landmark weight w_l (supplementary: 0.1,
-  # also used by baseline d), Tikhonov weight on the coefficients, and the generator's truth
-  # folder with the template correspondences ("" = no PCA baseline, e.g. for real scans).
-  pca_components: 10
-  pca_iterations: 30
-  pca_landmark_weight: 0.1
-  pca_regularisation: 1.0e-3
-  truth: results/synth/truth
-  # Linear 3DMM baseline (d), also for real scans: a model file (npz: mean (V,3), modes
-  # (K,V,3) scaled by their std, faces (F,3), landmarks: 8 face [+ 8 ear] vertex ids;
-  # optional color_mean, color_modes; see i3dmm/evaluate/linear.py), fitted by landmarks +
-  # ICP on scale, pose and coefficients ("" = off); ICP iterations, Tikhonov weight on sum w^2.
-  linear_model: ""
-  linear_iterations: 60
-  linear_regularisation: 1.0e-3
 
 # Applications. The paper gives the sampling recipe and the gamma; figure sizes are ours.
 apps:
   grid_components: 3
   grid_sigmas: [-3.0, -1.5, 0.0, 1.5, 3.0]
   n_samples: 20
-  sample_geo_id_std: 0.1
-  sample_col_id_std: 0.1
-  sample_expression_std: 0.25
   max_points: 20000
   image_size: 512
   renderer: spheretrace      # on a GPU the networks are traced at full precision
   trace:
     max_steps: 128
     epsilon: 0.0002
-    gamma: 0.65
 
 # Ablation study (`snakemake ablations`): each variant overrides one switch.
 ablations:

@@ -158,7 +158,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_sample)
 
     _add_view(sub)
+    p = sub.add_parser("config", help="print every config key with its default and meaning")
+    p.set_defaults(func=_config)
     return parser
+
+
+def _config(args) -> None:
+    from i3dmm.settings import defaults_yaml
+
+    print(defaults_yaml(), end="")
 
 
 def _add_view(sub) -> None:

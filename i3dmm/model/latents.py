@@ -1,20 +1,15 @@
 """The five latent tables of the paper (geoId, geoEx, geoH, colId, colH) as embeddings.
 
 ``z_geo = [geo_id, geo_ex, geo_h]`` (B, Dg) and ``z_col = [col_id, col_h]`` (B, Dc); the sizes
-come from :class:`i3dmm.model.networks.ModelConfig`.
+come from :class:`i3dmm.model.config.ModelConfig`.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import torch
 from torch import nn
 
-if TYPE_CHECKING:
-    from i3dmm.model.networks import ModelConfig
-
-LATENT_TABLES: tuple[str, ...] = ("geo_id", "geo_ex", "geo_h", "col_id", "col_h")
+from i3dmm.model.config import LATENT_TABLES, ModelConfig
 
 
 class LatentTables(nn.Module):

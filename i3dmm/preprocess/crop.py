@@ -19,7 +19,7 @@ second cut at the neck.
    neck is kept down to the plane at the front. The cut follows the head's axes, so a head tilted
    forward or back moves it with the face, and the cut's axis is then tilted to the neck's
    own (the tilt of smallest sections); a short neck gives a section just below the chin.
-3. The end (ours; ``neck_end_mm``: off here, 160 mm in ``config/config.yaml``): everything
+3. The end (ours; ``neck_end_mm``, 160 mm by default, None: off): everything
    more than that far below the eye corners (their centroid, along the head's up axis) goes,
    so that every head ends at the same place in the head's own frame, the frame the model is
    trained in, whatever its expression (an open mouth moves the chin, not the eyes). Without
@@ -69,8 +69,10 @@ class CropConfig:
     #: ... and no more than this (mm) below it along the axis.
     neck_length_mm: float = 100.0
     #: Nothing more than this (mm) below the eye corners' centroid along the head's up axis is
-    #: kept (None: no such cut; see the module docstring). Applies with or without ``neck_cut``.
-    neck_end_mm: float | None = None
+    #: kept (None: no such cut; see the module docstring), so every head ends at one place in
+    #: the model's frame whatever its neck or expression; 160 mm is 40-50 mm below an adult
+    #: chin. Applies with or without ``neck_cut``.
+    neck_end_mm: float | None = 160.0
     #: The neck axis is the head's up axis tilted forward or back by up to this (degrees),
     #: the tilt whose sections down to ``neck_axis_depth_mm`` below the neck are smallest.
     neck_tilt_deg: float = 30.0

@@ -12,15 +12,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from i3dmm.contract import CHIN, EYE_CORNERS, MOUTH_CORNERS, NOSE_TIP
 from i3dmm.geometry.transforms import apply, project_so3, rigid
-
-if TYPE_CHECKING:
-    from i3dmm.preprocess.align import AlignConfig
+from i3dmm.preprocess.align_config import AlignConfig
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ class QAConfig:
     """Settings of the QA renders (config section ``preprocess.qa``)."""
 
     #: Side length (pixels) of each of the front and side views.
-    size: int = 192
+    size: int = 160
     #: Columns of the QA grid.
     cols: int = 6
     #: Largest RMS distance (mm) of a scan's 8 face landmarks to the mean face after alignment;

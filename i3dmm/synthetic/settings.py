@@ -36,8 +36,8 @@ class SynthConfig:
     #: Texture image side length in pixels.
     texture_size: int = 1024
     #: Front photo size in pixels.
-    image_width: int = 512
-    image_height: int = 640
+    image_width: int = 1024
+    image_height: int = 1280
     #: Surface noise (standard deviation along the normal, mm) on skin and in hair.
     noise_mm: float = 0.25
     hair_noise_mm: float = 1.2

@@ -13,7 +13,7 @@ from i3dmm.model.precision import Precision
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Training settings (config section ``train``); defaults are the CPU demo values.
+    """Training settings (config section ``train``); the defaults are the demo's values.
 
     The paper's values (``config/paper.yaml``): mini-batches of 64 scans, 1000 epochs, lr 5e-4
     halved every 250 epochs; official code: 16384 samples per scan, latents 1e-3, RefNet 1e-4
@@ -23,7 +23,7 @@ class TrainConfig:
     #: Seed of the network/latent initialisation and of all sampling.
     seed: int = 0
     #: Joint-training epochs (paper: 1000).
-    epochs: int = 300
+    epochs: int = 200
     #: K, scans per mini-batch (paper: 64); capped at the number of training scans.
     scans_per_batch: int = 8
     #: S, random samples drawn per scan and batch, half with SDF > 0 and half with SDF <= 0
@@ -37,7 +37,7 @@ class TrainConfig:
     #: Learning rate of RefNet during joint training (official: 1e-4).
     lr_ref: float = 1e-4
     #: Epochs between learning-rate decays (paper: 250).
-    lr_interval: int = 100
+    lr_interval: int = 80
     #: Decay factor (paper: 0.5).
     lr_factor: float = 0.5
     #: RefNet pretraining steps on the pretraining scan (0 = none). The official code trains
@@ -58,7 +58,7 @@ class TrainConfig:
     #: Expression of the pretraining scan (paper: a mouth-open scan).
     pretrain_expression: str = "mouth_open"
     #: Write the resume checkpoint every this many epochs (and at the end).
-    checkpoint_every: int = 25
+    checkpoint_every: int = 20
     #: Epochs over which w_r ramps up linearly, w_r min(1, epoch / ramp) with epochs counted
     #: from 1 (official: 100; 0 = no ramp). The latent term itself is the mean over the
     #: batch's scans of ||z_geo|| + ||z_col|| (:func:`i3dmm.model.losses.latent_loss`).
@@ -79,7 +79,7 @@ class TrainConfig:
     #: The SDF clamp t in millimetres (official: 0.1 units of its frame, about 27 mm): the
     #: trainer converts it with the training samples' ``mm_per_unit`` into ``loss.clamp``, so
     #: the clamp is one physical size whatever the frame. None: ``loss.clamp`` as given.
-    clamp_mm: float | None = None
+    clamp_mm: float | None = 27.0
     #: "joint" (the paper): everything trains together. "sequential" (the paper's ablation
     #: without joint training; the official code's geometry-only then colour-only runs):
     #: ``epochs`` epochs of RefNet + DeformNet + geometry codes without the colour loss, then

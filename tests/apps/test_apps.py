@@ -585,8 +585,9 @@ def test_demo_figures_have_tiles_of_at_least_256_pixels(checkpoint, tmp_path):
     from i3dmm.apps.samples import run_sampling
     from i3dmm.config import load_yaml
     from i3dmm.inference.extract import ExtractConfig
+    from i3dmm.settings import stage_configs
 
-    cfg = from_mapping(AppsConfig, load_yaml(ROOT / "config" / "config.yaml")["apps"])
+    cfg = stage_configs(load_yaml(ROOT / "config" / "config.yaml"))["apps"]
     assert cfg.image_size >= 256 and cfg.renderer == "raycast"
     ext = ExtractConfig(resolution=32, coarse_resolution=16)
     meshes = [str(tmp_path / "m.ply")]

@@ -44,9 +44,10 @@ def in_frame(mesh, lm, mm_per_unit):
 @pytest.mark.parametrize("name", ["config.yaml", "paper.yaml"])
 def test_configured_sizes_are_millimetres(name):
     """Both configs give the sphere radius and the first F-score threshold in mm."""
-    cfg = read_yaml(ROOT / "config" / name)
-    sampling = from_mapping(SamplingConfig, cfg["sampling"], prefix="sampling.")
-    evaluate = from_mapping(EvaluateConfig, cfg["evaluate"], prefix="evaluate.")
+    from i3dmm.settings import stage_configs
+
+    cfg = stage_configs(read_yaml(ROOT / "config" / name))
+    sampling, evaluate = cfg["sampling"], cfg["evaluate"]
     # the official constants at the official frame's scale on the generator's heads
     assert sampling.landmark_radius_mm == pytest.approx(0.15 * 270.0)
     assert evaluate.fscore_threshold_mm == pytest.approx(0.01 * 270.0)

@@ -126,12 +126,11 @@ def test_head_that_does_not_fit_the_cube_is_an_error():
 @pytest.mark.parametrize("config", ["config.yaml", "paper.yaml"])
 def test_test_heads_20_percent_larger_than_every_training_head_fit_the_cube(config):
 
-    import yaml
+    from i3dmm.config import load_yaml
+    from i3dmm.preprocess.align import dataset_scale
+    from i3dmm.settings import stage_configs
 
-    from i3dmm.preprocess.align import AlignConfig, dataset_scale
-
-    doc = yaml.safe_load((ROOT / "config" / config).read_text())
-    cfg = AlignConfig(cube_margin=doc["preprocess"]["align"]["cube_margin"])
+    cfg = stage_configs(load_yaml(ROOT / "config" / config))["preprocess"].align
     v, f = head_mesh()
     v = v - v.mean(axis=0)
     for reach in (150.0, 181.0, 203.7):  # the largest training head's max |coordinate| (mm)

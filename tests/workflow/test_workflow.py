@@ -35,6 +35,23 @@ def test_bad_config_is_rejected(tmp_path):
     assert out.returncode != 0 and "scans" in out.stdout + out.stderr
 
 
+def rules_importing(project, module: str, planned: set[str]) -> set[str]:
+    """The rules among ``planned`` whose workflow script runs library ``module``."""
+    import re
+
+    from i3dmm.provenance import library_modules
+
+    rules = set()
+    for smk in (project / "workflow" / "rules").glob("*.smk"):
+        for name, body in re.findall(r"(?ms)^rule (\w+):(.*?)(?=^rule |\Z)", smk.read_text()):
+            script = re.search(r'script:\s*"\.\./scripts/(\w+\.py)"', body)
+            if name in planned and script:
+                path = project / "workflow" / "scripts" / script.group(1)
+                if module in library_modules(path, "i3dmm", project / "i3dmm"):
+                    rules.add(name)
+    return rules
+
+
 @pytest.mark.slow
 def test_tiny_end_to_end_run_then_nothing_to_do(tmp_path):
     copy_project(tmp_path)
@@ -69,6 +86,15 @@ def test_tiny_end_to_end_run_then_nothing_to_do(tmp_path):
     ]
     assert planned_jobs(moved, *moved_cfg) == {}
     shutil.rmtree(moved)
+    # editing a library module plans exactly the rules whose scripts import it, and undoing
+    # the edit leaves nothing to do again
+    module = tmp_path / "i3dmm" / "evaluate" / "tables.py"
+    original = module.read_text()
+    module.write_text(original + "\n# an edit\n")
+    expected = rules_importing(tmp_path, "i3dmm.evaluate.tables", planned=set(plan))
+    assert expected and set(planned_jobs(tmp_path, *tiny)) - {"all"} == expected
+    module.write_text(original)
+    assert planned_jobs(tmp_path, *tiny) == {}
     # a new test scan schedules only its own jobs (and the aggregations), never training
     test_row = sheet[sheet["split"] == "test"].iloc[0]
     new = test_row.copy()

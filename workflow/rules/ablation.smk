@@ -7,7 +7,7 @@
 
 use rule sample as sample_ablation with:
     output:
-        "results/ablations/{variant}/samples/{scan}.npz",
+        RESULTS.variant(SAMPLES, "{variant}"),
     log:
         "logs/ablations/{variant}/sample/{scan}.log",
     benchmark:
@@ -46,7 +46,7 @@ use rule fit as fit_ablation with:
         samples=SAMPLES,
         model=ABLATION_MODEL,
     output:
-        latents="results/ablations/{variant}/fits/{scan}/latents.pt",
+        latents=RESULTS.variant(FIT_LATENTS, "{variant}"),
         losses="results/ablations/{variant}/fits/{scan}/losses.csv",
     log:
         "logs/ablations/{variant}/fit/{scan}.log",
@@ -59,12 +59,12 @@ use rule fit as fit_ablation with:
 
 use rule extract_fit as extract_ablation with:
     input:
-        latents="results/ablations/{variant}/fits/{scan}/latents.pt",
+        latents=RESULTS.variant(FIT_LATENTS, "{variant}"),
         model=ABLATION_MODEL,
         transform=HEAD_TRANSFORM,
     output:
-        mesh="results/ablations/{variant}/fits/{scan}/mesh.ply",
-        scan_mesh="results/ablations/{variant}/fits/{scan}/mesh_scan_mm.ply",
+        mesh=RESULTS.variant(FIT_MESH, "{variant}"),
+        scan_mesh=RESULTS.variant(RESULTS.fit_mesh_mm, "{variant}"),
     log:
         "logs/ablations/{variant}/extract/{scan}.log",
     benchmark:
@@ -80,9 +80,9 @@ use rule metrics as metrics_ablation with:
         head_texture=HEAD_TEXTURE,
         landmarks=HEAD_LANDMARKS,
         transform=HEAD_TRANSFORM,
-        pred="results/ablations/{variant}/fits/{scan}/mesh.ply",
+        pred=RESULTS.variant(FIT_MESH, "{variant}"),
     output:
-        "results/ablations/{variant}/metrics/{scan}/{method}.csv",
+        RESULTS.variant(RESULTS.metrics, "{variant}"),
     log:
         "logs/ablations/{variant}/metrics/{scan}/{method}.log",
     benchmark:
@@ -134,7 +134,7 @@ rule ablation_table:
             "results/ablations/{variant}/correspondence/summary.json",
         ),
         transfer=ablation_truth_files(
-            "results/tables/landmark_transfer.csv",
+            RESULTS.landmark_transfer,
             "results/ablations/{variant}/annotation/landmark_transfer.csv",
         ),
     output:

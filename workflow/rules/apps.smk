@@ -14,10 +14,10 @@ rule apps_texture_transfer:
     """Scan B's geometry with scan A's colours: latent swap (figure) and correspondences (mesh)."""
     input:
         model=MODEL,
-        latents_a="results/fits/{src}/latents.pt",
-        latents_b="results/fits/{dst}/latents.pt",
-        mesh_a="results/fits/{src}/mesh.ply",
-        mesh_b="results/fits/{dst}/mesh.ply",
+        latents_a=FIT_LATENTS.format(scan="{src}"),
+        latents_b=FIT_LATENTS.format(scan="{dst}"),
+        mesh_a=FIT_MESH.format(scan="{src}"),
+        mesh_b=FIT_MESH.format(scan="{dst}"),
     output:
         png=report(
             "results/apps/texture_transfer/{src}/to_{dst}.png",
@@ -53,7 +53,7 @@ rule apps_correspondence:
         truth=apps_truth_files("npz"),
     output:
         table=report(
-            "results/tables/correspondence.csv",
+            RESULTS.correspondence,
             caption="../report/apps_correspondence.rst",
             category="Applications",
             subcategory="Correspondences",
@@ -97,7 +97,7 @@ rule apps_annotation:
             subcategory="Annotation transfer",
         ),
         table=report(
-            "results/tables/landmark_transfer.csv",
+            RESULTS.landmark_transfer,
             caption="../report/apps_annotation.rst",
             category="Applications",
             subcategory="Annotation transfer",
@@ -124,8 +124,8 @@ rule apps_components:
     """Principal components figure: identity PCs, expressions and hairstyles of one fit."""
     input:
         model=MODEL,
-        latents=f"results/fits/{apps_scan('edit_scan')}/latents.pt",
-        mesh=f"results/fits/{apps_scan('edit_scan')}/mesh.ply",
+        latents=FIT_LATENTS.format(scan=apps_scan("edit_scan")),
+        mesh=FIT_MESH.format(scan=apps_scan("edit_scan")),
     output:
         png=report(
             "results/apps/edit/components.png",

@@ -13,7 +13,7 @@ rule baseline_nearest:
         train_heads=expand(HEAD, scan=TRAIN_SCANS),
         train_landmarks=expand(HEAD_LANDMARKS, scan=TRAIN_SCANS),
     output:
-        mesh="results/baselines/nearest/{scan}/mesh.ply",
+        mesh=RESULTS.prediction("{scan}", "nearest"),
         info="results/baselines/nearest/{scan}/info.json",
     log:
         "logs/baselines/nearest/{scan}.log",
@@ -64,7 +64,7 @@ rule baseline_pca:
         head_texture=HEAD_TEXTURE,
         landmarks=HEAD_LANDMARKS,
     output:
-        mesh="results/baselines/pca/{scan}/mesh.ply",
+        mesh=RESULTS.prediction("{scan}", "pca"),
     log:
         "logs/baselines/pca/{scan}.log",
     benchmark:
@@ -88,7 +88,7 @@ rule baseline_linear:
         head_texture=HEAD_TEXTURE,
         landmarks=HEAD_LANDMARKS,
     output:
-        mesh="results/baselines/linear/{scan}/mesh.ply",
+        mesh=RESULTS.prediction("{scan}", "linear"),
     log:
         "logs/baselines/linear/{scan}.log",
     benchmark:
@@ -113,7 +113,7 @@ rule metrics:
         transform=HEAD_TRANSFORM,
         pred=prediction_mesh,
     output:
-        "results/metrics/{scan}/{method}.csv",
+        RESULTS.metrics,
     log:
         "logs/metrics/{scan}/{method}.log",
     benchmark:
@@ -134,18 +134,18 @@ rule tables:
     """results/tables/reconstruction.{csv,md}: every method on every test scan."""
     input:
         metrics=expand(
-            "results/metrics/{scan}/{method}.csv",
+            RESULTS.metrics,
             scan=TEST_SCANS,
             method=eval_methods(),
         ),
     output:
         csv=report(
-            "results/tables/reconstruction.csv",
+            RESULTS.reconstruction,
             caption="../report/reconstruction.rst",
             category="Reconstruction",
             labels={"table": "per scan (csv)"},
         ),
-        md="results/tables/reconstruction.md",
+        md=RESULTS.reconstruction_md,
         html=report(
             "results/tables/reconstruction.html",
             caption="../report/reconstruction.rst",
@@ -178,7 +178,7 @@ rule render_fit:
         preds=all_predictions,
     output:
         report(
-            "results/renders/{scan}.png",
+            RESULTS.render,
             caption="../report/render_fit.rst",
             category="Reconstruction",
             subcategory="Renders",

@@ -38,7 +38,7 @@ rule extract_fit:
         transform=HEAD_TRANSFORM,
     output:
         mesh=FIT_MESH,
-        scan_mesh="results/fits/{scan}/mesh_scan_mm.ply",
+        scan_mesh=RESULTS.fit_mesh_mm,
     log:
         "logs/extract/{scan}.log",
     benchmark:
@@ -62,7 +62,7 @@ rule extract_mean:
     input:
         model=MODEL,
     output:
-        mesh="results/baselines/mean/mesh.ply",
+        mesh=RESULTS.mean_mesh,
     log:
         "logs/extract/mean.log",
     benchmark:

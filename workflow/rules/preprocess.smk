@@ -4,7 +4,6 @@
 # the transform moved less than the tolerance, and Snakemake's checksums of these small files
 # then keep `close` from re-running for those scans (within one invocation Snakemake schedules
 # every consumer of a re-run job).
-import re
 
 
 rule missing_input:
@@ -73,9 +72,9 @@ rule align:
         landmarks=expand(LIFTED, scan=TRAIN_SCANS),
         cropped=expand(CROPPED, scan=TRAIN_SCANS),
     output:
-        records=[update(f"results/align/{s}.json") for s in TRAIN_SCANS],
+        records=[update(ALIGN_RECORD.format(scan=s)) for s in TRAIN_SCANS],
         summary=ALIGN_SUMMARY,
-        patches="results/align/patches.npz",
+        patches=RESULTS.align_patches,
     log:
         "logs/align/align.log",
     benchmark:
@@ -96,15 +95,15 @@ rule register:
         landmarks=LIFTED,
         cropped=CROPPED,
         summary=ALIGN_SUMMARY,
-        patches="results/align/patches.npz",
+        patches=RESULTS.align_patches,
     output:
-        update("results/align/{scan}.json"),
+        update(ALIGN_RECORD),
     log:
         "logs/align/{scan}.log",
     benchmark:
         "benchmarks/align/{scan}.tsv"
     wildcard_constraints:
-        scan=_test_scan_regex(),
+        scan=test_scan_regex(),
     conda:
         CONDA_ENV
     params:
@@ -117,7 +116,7 @@ rule register:
 rule align_all:
     """Target: every scan's alignment record (run this first after adding training scans)."""
     input:
-        expand("results/align/{scan}.json", scan=ALL_SCANS),
+        expand(ALIGN_RECORD, scan=ALL_SCANS),
 
 
 rule close:
@@ -152,7 +151,7 @@ rule qa_render:
         head=HEAD,
         landmarks=HEAD_LANDMARKS,
     output:
-        "results/qa/preprocess/{scan}.png",
+        RESULTS.qa_render,
     log:
         "logs/qa/preprocess/{scan}.log",
     benchmark:
@@ -172,11 +171,11 @@ rule qa_preprocess:
         heads=expand(HEAD, scan=ALL_SCANS),
         landmarks=expand(HEAD_LANDMARKS, scan=ALL_SCANS),
         transforms=expand(HEAD_TRANSFORM, scan=ALL_SCANS),
-        renders=expand("results/qa/preprocess/{scan}.png", scan=ALL_SCANS),
+        renders=expand(RESULTS.qa_render, scan=ALL_SCANS),
         summary=ALIGN_SUMMARY,
     output:
-        grid="results/qa/preprocess_grid.png",
-        table="results/qa/preprocess.tsv",
+        grid=RESULTS.qa_grid,
+        table=RESULTS.qa_table,
     log:
         "logs/qa/preprocess.log",
     benchmark:
@@ -191,14 +190,3 @@ rule qa_preprocess:
         max_residual_mm=STAGE_CONFIGS["preprocess"].qa.max_residual_mm,
     script:
         "../scripts/qa_preprocess.py"
-
-
-# After every run (also one that failed, e.g. with --keep-going): which scans finished their
-# preprocessing, which failed at which step and why (results/qa/preprocess_status.tsv, and the
-# failed ones in Snakemake's log). A rule could not do this: no job can depend on a failed one.
-onsuccess:
-    preprocess_status()
-
-
-onerror:
-    preprocess_status()

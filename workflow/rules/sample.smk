@@ -1,10 +1,4 @@
-# SDF + colour samples: one npz per scan of the sheet, train and test alike
-# (sample_targets() is in common.smk).
-from i3dmm.config import from_mapping
-from i3dmm.sampling import SamplingConfig
-
-# Fail early (at parse time) on unknown keys or wrong types in the section.
-from_mapping(SamplingConfig, stage_config("sampling"), prefix="sampling.")
+# SDF + colour samples: one npz per scan of the sheet, train and test alike.
 
 
 rule sample:

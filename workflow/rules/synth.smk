@@ -1,7 +1,7 @@
 rule synth:
     """Generate the synthetic raw scans of the demo (sheet, meshes, landmarks, truth)."""
     output:
-        sheet=f"{config['synth'].get('out', 'results/synth')}/scans.tsv",
+        sheet=f"{STAGE_CONFIGS['synth'].out}/scans.tsv",
     log:
         "logs/synth.log",
     benchmark:
@@ -22,7 +22,7 @@ rule contact_sheet:
         sheet=config["scans"],
         meshes=[SHEET.loc[s, "mesh"] for s in ALL_SCANS],
     output:
-        png="results/qa/contact_sheet.png",
+        png=RESULTS.contact_sheet,
     log:
         "logs/qa/contact_sheet.log",
     benchmark:
