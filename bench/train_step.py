@@ -1,7 +1,7 @@
 """Throughput of a full training step (all losses) against bare bf16 matmul ceilings.
 
 For the demo and the paper model sizes this measures, in one run:
-- points/s of :func:`i3dmm.train.train_step` (forward, backward, Adam) on random data;
+- points/s of :func:`i3dmm.train.module.train_step` (forward, backward, Adam) on random data;
 - the achieved FLOP/s, both nominal (6 x parameter count per point, our speed yardstick) and
   executed (the per-point matmuls actually run: the per-scan latent part of a layer is
   computed once per scan, see i3dmm.model.networks);

@@ -104,7 +104,7 @@ train:
   # frame's mm_per_unit into loss.clamp; null = loss.clamp in model units.
   clamp_mm: 27.0
 
-# Fitting test scans: Adam on z_geo, z_col with the network frozen (i3dmm.fit).
+# Fitting test scans: Adam on z_geo, z_col with the network frozen (i3dmm.inference.fit).
 fit:
   # Iterations per restart and samples drawn per iteration (official code: 800 x 16384).
   iterations: 800
@@ -128,7 +128,7 @@ fit:
   autocast: true
   seed: 0
 
-# Mesh extraction: coarse-to-fine marching cubes (i3dmm.extract).
+# Mesh extraction: coarse-to-fine marching cubes (i3dmm.inference.extract).
 extract:
   # Grid cells per axis over [-bound, bound]^3 (paper: 256) and of the first, dense level.
   resolution: 256
@@ -144,7 +144,7 @@ extract:
   batch_points: 65536
   autocast: true
 
-# Metrics and tables: Chamfer, F-score, colour; baselines (i3dmm.metrics, baselines).
+# Metrics and tables: Chamfer, F-score, colour; baselines (i3dmm.evaluate).
 evaluate:
   # Points sampled on each surface (paper: 150000) and their seed.
   points: 150000

@@ -10,6 +10,7 @@ import os
 import re
 import tempfile
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +24,8 @@ __all__ = [
     "write_json",
     "read_json",
     "read_landmarks",
+    "HeadFrame",
+    "read_head_frame",
     "read_failure",
     "write_text",
     "read_text",
@@ -107,6 +110,34 @@ def read_landmarks(path: str | os.PathLike, key: str = "landmarks") -> np.ndarra
     if not isinstance(data, dict) or key not in data:
         raise ValueError(f"{os.fspath(path)!r} has no {key!r} list")
     return nan_points(data[key])
+
+
+@dataclass(frozen=True)
+class HeadFrame:
+    """Where a preprocessed head sits: its landmarks and its transform.
+
+    ``landmarks`` (16, 3) in model units (NaN rows for covered ears); ``matrix`` (4, 4) maps
+    the raw mesh's coordinates into the model frame; ``mm_per_unit`` is millimetres per
+    model unit (the dataset's scale).
+    """
+
+    landmarks: np.ndarray
+    matrix: np.ndarray
+    mm_per_unit: float
+
+
+def read_head_frame(
+    landmarks_path: str | os.PathLike, transform_path: str | os.PathLike
+) -> HeadFrame:
+    """The ``landmarks.json`` and ``transform.json`` of ``results/preprocessed/{scan}/``."""
+    transform = read_json(transform_path)
+    if not isinstance(transform, dict) or not {"matrix", "mm_per_unit"} <= set(transform):
+        raise ValueError(f"{os.fspath(transform_path)!r} has no 'matrix' and 'mm_per_unit'")
+    return HeadFrame(
+        read_landmarks(landmarks_path),
+        np.asarray(transform["matrix"], dtype=np.float64),
+        float(transform["mm_per_unit"]),
+    )
 
 
 def read_failure(path: str | os.PathLike) -> str | None:

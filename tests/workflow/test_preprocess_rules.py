@@ -23,9 +23,8 @@ def make_project(tmp: Path, scans):
     # These analytic heads are surfaces of revolution, on which ICP is degenerate (it may spin
     # about the axis): align them by landmarks only. The generator-data tests cover "icp".
     cfg = tmp / "config" / "config.yaml"
-    text = cfg.read_text()
-    assert "    refine: icp\n" in text
-    cfg.write_text(text.replace("    refine: icp\n", "    refine: none\n"))
+    assert "preprocess:" not in cfg.read_text()  # the demo aligns with the default, icp
+    cfg.write_text(cfg.read_text() + "preprocess:\n  align:\n    refine: none\n")
     rows = [write_scan(tmp / "data", **s)[0] for s in scans]
     io.write_sheet(tmp / "data" / "scans.tsv", pd.DataFrame(rows))
     return rows

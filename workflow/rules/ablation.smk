@@ -2,7 +2,7 @@
 # switch (config section `ablations`), trained next to results/model and fitted to the same
 # test scans. Preprocessing and samples are shared; only uniform_sampling adds its own
 # training samples. `snakemake ablations` builds results/tables/ablation.{csv,md,png}.
-# Target and input functions live in common.smk ("-- ablations --").
+# Targets: targets.smk; input functions: inputs.smk and common.smk.
 
 
 use rule sample as sample_ablation with:

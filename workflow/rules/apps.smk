@@ -1,7 +1,7 @@
 # Applications: texture transfer, correspondence evaluation, one-shot annotation
 # transfer, semantic editing, random sampling and face completion. Figures ray cast the
 # extracted meshes (apps.renderer: raycast) or sphere trace the networks (spheretrace).
-# Target and input functions live in common.smk ("-- apps --").
+# Targets: targets.smk; input functions: inputs.smk and common.smk.
 
 
 rule apps:

@@ -2,7 +2,7 @@
 # scan), (c) PCA + ICP (built from the generator's truth correspondences) and (d) a linear
 # 3DMM file fitted by landmarks + ICP (evaluate.linear_model; works on real scans), metrics of
 # every method on every test scan (full head and face), the tables and the renders.
-# Target and input functions live in common.smk ("-- evaluate --").
+# Targets: targets.smk; input functions: inputs.smk and common.smk.
 
 
 rule baseline_nearest:

@@ -1,7 +1,7 @@
 # Fitting test scans: latent optimisation with the network frozen, then mesh
 # extraction (coarse-to-fine marching cubes) in the model frame and in the scan's frame (mm).
 # Baseline (a), the mean shape, is the model at the mean training codes (one mesh).
-# Target and input functions live in common.smk ("-- fit --").
+# Targets: targets.smk; input functions: inputs.smk and common.smk.
 
 
 rule fit:

@@ -1,5 +1,5 @@
 # Training: RefNet pretraining, then joint training on the split == train scans.
-# Target and input functions live in common.smk ("-- train --").
+# Targets: targets.smk; input functions: inputs.smk and common.smk.
 
 
 rule train:

@@ -2,8 +2,8 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 description: >
   i3dmm workflow configuration: the top-level sections and their types. Each stage's section
   is checked in depth (unknown keys, types, ranges) by that stage's frozen dataclass when the
-  workflow is parsed (validated_stage_configs in workflow/rules/common.smk); the dataclasses
-  and the comments of config/config.yaml document every key.
+  workflow is parsed (i3dmm.settings.stage_configs); the dataclasses hold every default and
+  document every key (`i3dmm config` prints them).
 type: object
 properties:
   scans:

@@ -1,4 +1,4 @@
-"""Adapter: samples + model.pt -> i3dmm.fit.fit_checkpoint -> latents.pt + losses.csv."""
+"""Adapter: samples + model.pt -> i3dmm.inference.fit.fit_checkpoint -> latents.pt + losses.csv."""
 
 import pandas as pd
 import torch

@@ -1,11 +1,14 @@
-"""Adapter: a test scan and every method's mesh -> i3dmm.tables.comparison_image -> PNG."""
+"""Adapter: a test scan + every method's mesh -> i3dmm.evaluate.steps.run_render_fit -> PNG."""
 
-from i3dmm import io
-from i3dmm.evaluate.tables import METHODS, comparison_image
+from i3dmm.evaluate.steps import run_render_fit
 from i3dmm.log import setup_logging
 
-log = setup_logging(snakemake.log[0], "render_fit")
-meshes = [(f"scan {snakemake.wildcards.scan}", io.load_mesh(snakemake.input.head))]
-preds = zip(snakemake.params.methods, snakemake.input.preds, strict=True)
-meshes += [(METHODS[m], io.load_mesh(p)) for m, p in preds]
-io.write_image(snakemake.output[0], comparison_image(meshes, snakemake.params.size))
+setup_logging(snakemake.log[0], "render_fit")
+run_render_fit(
+    scan=snakemake.wildcards.scan,
+    head=snakemake.input.head,
+    methods=list(snakemake.params.methods),
+    preds=list(snakemake.input.preds),
+    size=snakemake.params.size,
+    out=snakemake.output[0],
+)

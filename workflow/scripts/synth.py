@@ -1,12 +1,9 @@
-"""Adapter: config synth section -> i3dmm.synthetic.generate_dataset -> scans.tsv + files."""
-
-from pathlib import Path
+"""Adapter: the synth config section -> i3dmm.synthetic.steps.run_synth -> scans.tsv + files."""
 
 from i3dmm.config import from_mapping
 from i3dmm.log import setup_logging
-from i3dmm.synthetic.generator import SynthConfig, generate_dataset
+from i3dmm.synthetic.generator import SynthConfig
+from i3dmm.synthetic.steps import run_synth
 
-log = setup_logging(snakemake.log[0], "synth")
-cfg = from_mapping(SynthConfig, snakemake.params.cfg)
-sheet = generate_dataset(cfg, Path(snakemake.output.sheet).parent)
-log.info("wrote %d scans to %s", len(sheet), snakemake.output.sheet)
+setup_logging(snakemake.log[0], "synth")
+run_synth(cfg=from_mapping(SynthConfig, snakemake.params.cfg), out_sheet=snakemake.output.sheet)

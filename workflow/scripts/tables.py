@@ -1,14 +1,14 @@
-"""Adapter: per-scan metric CSVs -> i3dmm.evaluate.tables -> reconstruction.csv/.md/.html."""
+"""Adapter: per-scan metric CSVs -> i3dmm.evaluate.steps.run_tables -> csv/md/html/png."""
 
-from i3dmm import io
-from i3dmm.evaluate.tables import collect, html, markdown, table_figure
+from i3dmm.evaluate.steps import run_tables
 from i3dmm.log import setup_logging
 
-log = setup_logging(snakemake.log[0], "tables")
-table = collect(io.read_table(p) for p in snakemake.input.metrics)
-io.write_table(snakemake.output.csv, table)
-thresholds = tuple(snakemake.params.fscore_mm)
-io.write_text(snakemake.output.md, markdown(table, thresholds))
-io.write_text(snakemake.output.html, html(table, thresholds))
-io.save_figure(snakemake.output.png, table_figure(table, thresholds))
-log.info("\n%s", markdown(table, thresholds))
+setup_logging(snakemake.log[0], "tables")
+run_tables(
+    metrics=list(snakemake.input.metrics),
+    fscore_mm=list(snakemake.params.fscore_mm),
+    out_csv=snakemake.output.csv,
+    out_md=snakemake.output.md,
+    out_html=snakemake.output.html,
+    out_png=snakemake.output.png,
+)
