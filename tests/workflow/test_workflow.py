@@ -22,6 +22,14 @@ def test_demo_before_synth_plans_only_the_generator(tmp_path):
     assert planned_jobs(tmp_path) == {"synth": 1, "all": 1}
 
 
+def test_no_rule_names_a_path_with_an_empty_scan(tmp_path):
+    """Before the sheet exists there are no test scans: no rule may build a path such as
+    results/fits//latents.pt from the empty scan id (Snakemake warns of a double '/')."""
+    copy_project(tmp_path)
+    out = snakemake(tmp_path, "-n", "synth")
+    assert "double '/'" not in out.stdout + out.stderr
+
+
 @pytest.mark.parametrize("overlay", ["cpu.yaml", "paper.yaml"])
 def test_each_shipped_config_parses_over_the_demo(tmp_path, overlay):
     """config/cpu.yaml (an overlay) and paper.yaml pass every stage's validation."""

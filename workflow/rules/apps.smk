@@ -124,8 +124,10 @@ rule apps_components:
     """Principal components figure: identity PCs, expressions and hairstyles of one fit."""
     input:
         model=MODEL,
-        latents=f"results/fits/{apps_scan('edit_scan')}/latents.pt",
-        mesh=f"results/fits/{apps_scan('edit_scan')}/mesh.ply",
+        # Input functions: the scan is known only once the sheet lists test scans (the
+        # synth invocation parses this rule before any exist).
+        latents=lambda wc: FIT_LATENTS.format(scan=apps_scan("edit_scan")),
+        mesh=lambda wc: FIT_MESH.format(scan=apps_scan("edit_scan")),
     output:
         png=report(
             "results/apps/edit/components.png",
