@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 
 def as_points(name: str, x: np.ndarray) -> np.ndarray:
@@ -17,6 +16,8 @@ def as_points(name: str, x: np.ndarray) -> np.ndarray:
 def nearest(query: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For each ``query`` point (N, 3) the distance (N,) float64 to, and index (N,) int64 of,
     the nearest ``target`` point (M >= 1, 3)."""
+    from scipy.spatial import cKDTree  # scipy.spatial: ~0.5 s of import, only where used
+
     query, target = as_points("query", query), as_points("target", target)
     if len(target) == 0:
         raise ValueError("target must not be empty")

@@ -11,12 +11,14 @@ import re
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from i3dmm.contract import nan_points
+
+if TYPE_CHECKING:  # pandas costs ~0.5 s to import: only the table functions load it
+    import pandas as pd
 
 __all__ = [
     "atomic_path",
@@ -145,6 +147,8 @@ def write_table(path: str | os.PathLike, df: pd.DataFrame) -> None:
 
 def read_table(path: str | os.PathLike, dtype=None) -> pd.DataFrame:
     """Read a table written by :func:`write_table` (TSV for ``.tsv``, else CSV)."""
+    import pandas as pd
+
     sep = "\t" if str(path).endswith(".tsv") else ","
     return pd.read_csv(path, sep=sep, dtype=dtype)
 

@@ -5,11 +5,13 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-
-import pandas as pd
+from typing import TYPE_CHECKING
 
 from i3dmm.contract import HAIRSTYLES, SCAN_ID, RawLandmarks, ScanError, parse_landmarks
 from i3dmm.io.files import read_json, write_table
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "SHEET_COLUMNS",
@@ -36,6 +38,8 @@ def read_sheet(path: str | os.PathLike) -> pd.DataFrame:
     path = Path(path)
     if not path.exists():
         raise ValueError(f"scan sheet {str(path)!r} does not exist")
+    import pandas as pd
+
     df = pd.read_csv(path, sep="\t", dtype=str, keep_default_na=False, comment="#")
     missing = [c for c in SHEET_COLUMNS if c not in df.columns]
     if missing:

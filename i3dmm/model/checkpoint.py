@@ -9,9 +9,8 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import pandas as pd
 import torch
 
 from i3dmm import io
@@ -20,6 +19,9 @@ from i3dmm.contract import COLOR_HAIRSTYLES, HAIRSTYLES, color_hairstyle
 from i3dmm.model.latents import LATENT_TABLES, LatentTables
 from i3dmm.model.losses import LossWeights
 from i3dmm.model.networks import I3DMM, ModelConfig
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 CHECKPOINT_FORMAT = 1
 

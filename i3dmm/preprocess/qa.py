@@ -9,13 +9,16 @@ from __future__ import annotations
 import logging
 import os
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from i3dmm import io
 from i3dmm.contract import Camera, ScanError
 from i3dmm.geometry.nearest import rms_distance
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 PathLike = str | os.PathLike
 log = logging.getLogger("i3dmm.preprocess.qa")
@@ -117,6 +120,8 @@ def landmark_residual_mm(model_landmarks: np.ndarray, mean_mm: np.ndarray, mm_pe
 def qa_table(rows: list[dict]) -> pd.DataFrame:
     """The QA table: one row per scan, columns scan, residual_mm, residual_ok, watertight,
     vertices, ..."""
+    import pandas as pd
+
     cols = ["scan", "split", "residual_mm", "residual_ok", "watertight", "winding_consistent"]
     cols += ["volume_ok"]
     cols += ["inside_cube", "vertices"]
