@@ -150,6 +150,11 @@ preprocess:
     refine_max_dist_mm: 6.0
     refine_iterations: 30
     refine_weight_power: 2.0
+    # Pairs refined by ICP: each scan with its refine_neighbours nearest scans (landmark
+    # distance after the landmark alignment) plus a spanning tree that keeps the pair graph
+    # connected, at most n x (refine_neighbours + 1) ICPs; 0 = every pair, n (n - 1) / 2.
+    # On the demo set 12 keeps the accuracy of every pair (bench/README.md "alignment").
+    refine_neighbours: 12
   close:
     # The flat neck patch lies this far (mm) below the lowest vertex.
     patch_drop_mm: 0.5

@@ -32,6 +32,7 @@ from i3dmm.geometry.frame import scale_for_eye_span
 from i3dmm.geometry.nearest import rms_distance
 from i3dmm.geometry.transforms import apply, procrustes, project_so3, rigid
 from i3dmm.preprocess.icp import FacePatch, refine_pairwise, sync_weights
+from i3dmm.preprocess.pairs import check_connected, pair_graph, pair_translations
 
 REFINE_METHODS = ("none", "icp")
 
@@ -86,6 +87,12 @@ class AlignConfig:
     refine_max_dist_mm: float = 6.0
     #: ICP iterations per pair.
     refine_iterations: int = 30
+    #: Pairs refined by ICP: 0 every pair (n (n - 1) / 2 ICPs); k > 0 each scan with its k
+    #: nearest scans (landmark distance after the landmark alignment) plus a spanning tree
+    #: that keeps the pair graph connected (at most n k + n - 1 ICPs), see
+    #: :func:`i3dmm.preprocess.pairs.pair_graph`. On the demo set 12 keeps the accuracy of
+    #: every pair (same-head and different-head errors within their run-to-run spread).
+    refine_neighbours: int = 12
     #: A pair's weight in the re-synchronisation is its ICP confidence (inliers / squared
     #: RMS residual) to this power. ICP between two different faces is biased by their shape
     #: difference, not only noisy, so the weights must fall faster than the inverse variance:
@@ -107,6 +114,8 @@ class AlignConfig:
             raise ValueError("preprocess.align.refine_max_dist_mm must be >= refine_kernel_mm")
         if self.refine_weight_power < 0:
             raise ValueError("preprocess.align.refine_weight_power must be >= 0")
+        if self.refine_neighbours < 0:
+            raise ValueError("preprocess.align.refine_neighbours must be >= 0")
         if self.refine_iterations < 1:
             raise ValueError("preprocess.align.refine_iterations must be >= 1")
         if self.mm_per_unit is not None and self.mm_per_unit <= 0:
@@ -168,6 +177,7 @@ def synchronise(T: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
         lonely = np.flatnonzero(np.where(off, w, 0.0).sum(axis=1) == 0)
         if n > 1 and len(lonely):
             raise ValueError(f"weights: frames {lonely.tolist()} have no pair with weight > 0")
+        check_connected(np.where(off, w, 0.0) > 0)
     # Rotations: W[i, j] = w_ij R_ij ~ w_ij P_i^T P_j, so W U = D U with U = [P_1^T; ...].
     W = (T[:, :, :3, :3] * w[:, :, None, None]).transpose(0, 2, 1, 3).reshape(3 * n, 3 * n)
     W = 0.5 * (W + W.T)
@@ -178,16 +188,7 @@ def synchronise(T: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
     if np.sum(np.linalg.det(blocks) > 0) < n / 2:
         blocks = -blocks
     P = np.stack([project_so3(b).T for b in blocks])  # frame i -> common
-    # Translations: a_j - a_i = P_i t_ij for all ordered pairs i != j; gauge: sum(a) = 0.
-    rows_i, rows_j = np.nonzero(off)
-    sw = np.sqrt(w[rows_i, rows_j])
-    D = np.zeros((len(rows_i) + 1, n))
-    D[np.arange(len(rows_i)), rows_j] = sw
-    D[np.arange(len(rows_i)), rows_i] = -sw
-    D[-1] = 1.0
-    rhs = np.zeros((len(rows_i) + 1, 3))
-    rhs[:-1] = sw[:, None] * np.einsum("kab,kb->ka", P[rows_i], T[rows_i, rows_j, :3, 3])
-    a = np.linalg.lstsq(D, rhs, rcond=None)[0]
+    a = pair_translations(P, T, w)
     return np.stack([rigid(P[i], a[i]) for i in range(n)])
 
 
@@ -277,14 +278,17 @@ def _gauged(A: np.ndarray, face: np.ndarray, cfg: AlignConfig) -> Alignment:
 def align_scans(faces: np.ndarray, patches: list[FacePatch] | None, cfg: AlignConfig) -> Alignment:
     """The alignment of the training scans: landmark synchronisation (:func:`align_faces`),
     then, with ``cfg.refine == "icp"``, pairwise ICP on the rigid face patches (scan
-    frames, one per scan), re-synchronised and re-gauged from the landmarks."""
+    frames, one per scan) over the pair graph of ``cfg.refine_neighbours``, re-synchronised
+    and re-gauged from the landmarks."""
     al = align_faces(faces, cfg)
     if cfg.refine == "none":
         return al
     if patches is None or len(patches) != len(al.transforms):
         raise ValueError("refine='icp' needs one face patch per scan")
-    T, conf = refine_pairwise(al.transforms, patches, cfg)
     face = np.asarray(faces, dtype=np.float64)[:, :8]
+    aligned = np.stack([apply(A, f) for A, f in zip(al.transforms, face, strict=True)])
+    pairs = pair_graph(aligned, cfg.refine_neighbours)
+    T, conf = refine_pairwise(al.transforms, patches, cfg, pairs)
     return _gauged(synchronise(T, sync_weights(conf, cfg)), face, cfg)
 
 

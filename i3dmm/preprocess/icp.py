@@ -1,11 +1,12 @@
 """Surface refinement (``refine: icp``, an addition to the paper's landmark-only alignment): the
 landmarks' noise (a pixel of detection error is about half a millimetre on the face) limits
 landmark Procrustes to about half a degree. After the landmark synchronisation every pair of
-scans is refined by robust point-to-plane ICP on the rigid part of the face (a ball around the
-eyes and nose: below the hairline and caps, above the mouth, so expressions and hairstyles move
-little of it), the pairwise transforms are re-synchronised, and test scans are refined against
-every training scan the same way (one row of the synchronisation). The gauge is fixed from the
-landmarks afterwards, as without refinement.
+scans (or, with ``refine_neighbours``, each scan and its nearest ones: a connected sparse pair
+graph, :mod:`i3dmm.preprocess.pairs`) is refined by robust point-to-plane ICP on the rigid part
+of the face (a ball around the eyes and nose: below the hairline and caps, above the mouth, so
+expressions and hairstyles move little of it), the pairwise transforms are re-synchronised, and
+test scans are refined against every training scan the same way (one row of the
+synchronisation). The gauge is fixed from the landmarks afterwards, as without refinement.
 """
 
 from __future__ import annotations
@@ -108,26 +109,32 @@ def icp(source: FacePatch, target: FacePatch, cfg: AlignConfig) -> tuple[np.ndar
 
 
 def refine_pairwise(
-    A: np.ndarray, patches: list[FacePatch], cfg: AlignConfig
+    A: np.ndarray, patches: list[FacePatch], cfg: AlignConfig, pairs: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pairwise ICP on the rigid face patches around a first alignment.
 
     A (n, 4, 4) scan frame -> common frame (e.g. the landmark synchronisation); patches in
-    the scan frames. Returns T (n, n, 4, 4), T[i, j] mapping scan j's frame onto scan i's,
-    and the (n, n) symmetric confidences of :func:`icp`.
+    the scan frames; pairs (n, n) symmetric bool, the pairs to refine (default: all; see
+    :func:`i3dmm.preprocess.pairs.pair_graph`). Returns T (n, n, 4, 4), T[i, j] mapping scan
+    j's frame onto scan i's (identity for pairs not refined), and the (n, n) symmetric
+    confidences of :func:`icp` (0 for pairs not refined).
     """
     n = len(patches)
     if A.shape != (n, 4, 4):
         raise ValueError(f"A must have shape ({n}, 4, 4), got {A.shape}")
+    if pairs is None:
+        pairs = ~np.eye(n, dtype=bool)
+    pairs = np.asarray(pairs, dtype=bool)
+    if pairs.shape != (n, n) or not np.array_equal(pairs, pairs.T):
+        raise ValueError(f"pairs must be a symmetric ({n}, {n}) bool array")
     moved = [p.moved(A[i]) for i, p in enumerate(patches)]
     T = np.tile(np.eye(4), (n, n, 1, 1))
     conf = np.zeros((n, n))
-    for i in range(n):
-        for j in range(i + 1, n):
-            C, conf[i, j] = icp(moved[j], moved[i], cfg)
-            conf[j, i] = conf[i, j]
-            T[i, j] = np.linalg.inv(A[i]) @ C @ A[j]
-            T[j, i] = np.linalg.inv(T[i, j])
+    for i, j in zip(*np.nonzero(np.triu(pairs, 1)), strict=True):
+        C, conf[i, j] = icp(moved[j], moved[i], cfg)
+        conf[j, i] = conf[i, j]
+        T[i, j] = np.linalg.inv(A[i]) @ C @ A[j]
+        T[j, i] = np.linalg.inv(T[i, j])
     return T, conf
 
 
