@@ -1,4 +1,4 @@
-"""Throughput of a full training step (all losses) against bare bf16 matmul ceilings.
+"""Throughput of a full training step (all losses) against bare matmul ceilings.
 
 For the demo and the paper model sizes this measures, in one run:
 - points/s of :func:`i3dmm.train.train_step` (forward, backward, Adam) on random data;
@@ -10,7 +10,14 @@ For the demo and the paper model sizes this measures, in one run:
 Step and ceiling A are timed in turn ``--repeat`` times and the best of each is kept (the
 machine is shared, so load changes hit both alike).
 
-    .venv/bin/python bench/train_step.py [--threads 2] [--repeat 5] [--points 16384]
+``--precision``: ``auto`` (the training's choice, :func:`i3dmm.model.precision.autocast_dtype`:
+bf16 autocast where the CPU runs bf16 natively, else fp32; the ceilings use the same dtype),
+``bf16`` or ``fp32``. ``--profile``: also the step's time by operator (torch.profiler, self CPU
+time, grouped into matmuls, the other ops of the forward and backward passes, and the
+optimiser), i.e. where the time that the matmuls do not use goes.
+
+    .venv/bin/python bench/train_step.py [--threads 2] [--repeat 5] [--precision auto]
+        [--only demo] [--profile]
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ from i3dmm.config import from_mapping, load_yaml
 from i3dmm.model.latents import LatentTables
 from i3dmm.model.losses import LossWeights
 from i3dmm.model.networks import I3DMM, LatentMLP, ModelConfig, parameter_counts
+from i3dmm.model.precision import autocast_dtype
 from i3dmm.train.config import TrainConfig
 from i3dmm.train.loop import TrainModule, make_optimizer, train_step
 
@@ -50,15 +58,16 @@ def point_layer_shapes(net: LatentMLP) -> list[tuple[int, int, bool]]:
     return shapes
 
 
-def matmul_ceiling(layers: list[tuple[int, int, int, bool]]):
-    """Bare bf16 matmuls of the given (rows, in, out, input_grad) layers, forward + backward.
+def matmul_ceiling(layers: list[tuple[int, int, int, bool]], dtype=torch.bfloat16):
+    """Bare matmuls (``dtype``) of the given (rows, in, out, input_grad) layers, forward +
+    backward.
 
     Returns (flops, run) with ``run()`` one pass over all layers."""
     ops = []
     for m, k, n, in_grad in layers:
-        x = torch.randn(m, k, dtype=torch.bfloat16)
-        w = torch.randn(n, k, dtype=torch.bfloat16)
-        g = torch.randn(m, n, dtype=torch.bfloat16)
+        x = torch.randn(m, k, dtype=dtype)
+        w = torch.randn(n, k, dtype=dtype)
+        g = torch.randn(m, n, dtype=dtype)
         ops.append((x, w, g, in_grad))
 
     def run():
@@ -85,7 +94,9 @@ def interleaved_best(fns: list, repeat: int) -> list[float]:
     return best
 
 
-def bench(name: str, model_cfg: ModelConfig, k: int, s: int, repeat: int) -> dict:
+def bench(
+    name: str, model_cfg: ModelConfig, k: int, s: int, repeat: int, amp, profile: bool = False
+) -> dict:
     model = I3DMM(model_cfg, seed=0)
     latents = LatentTables(k, 4, 4, 3, model_cfg, seed=1)
     module = TrainModule(model, latents, torch.zeros(k, 2, 3))
@@ -115,16 +126,20 @@ def bench(name: str, model_cfg: ModelConfig, k: int, s: int, repeat: int) -> dic
         (rows[net], i, o, g) for net in rows for i, o, g in point_layer_shapes(getattr(model, net))
     ]
     exec_flops = sum(2 * m * i * o * (3 if g else 2) for m, i, o, g in layers)
-    ceil_flops, ceil_run = matmul_ceiling(layers)
+    ceil_flops, ceil_run = matmul_ceiling(layers, amp or torch.float32)
     step_s, ceil_s = interleaved_best(
-        [lambda: train_step(module, opt, batch, ids, weights, 1.0), ceil_run], repeat
+        [lambda: train_step(module, opt, batch, ids, weights, 1.0, amp_dtype=amp), ceil_run],
+        repeat,
     )
     fp32_s = best_time(
         lambda: train_step(module, opt, batch, ids, weights, 1.0, amp_dtype=None), 2, 1
     )
+    if profile:
+        print_profile(lambda: train_step(module, opt, batch, ids, weights, 1.0, amp_dtype=amp))
     nominal = 6 * counts["total"] * n_pts
     return {
         "config": name,
+        "dtype": str(amp or torch.float32),
         "params": counts,
         "batch": f"{k} scans x {s} samples",
         "step_s": step_s,
@@ -135,8 +150,34 @@ def bench(name: str, model_cfg: ModelConfig, k: int, s: int, repeat: int) -> dic
         "ceiling_same_shapes_tflops": ceil_flops / ceil_s / 1e12,
         "executed_vs_same_shapes": (exec_flops / step_s) / (ceil_flops / ceil_s),
         "nominal_vs_same_shapes": (nominal / step_s) / (ceil_flops / ceil_s),
-        "bf16_speedup_vs_fp32": fp32_s / step_s,
+        "speedup_vs_fp32": fp32_s / step_s,
     }
+
+
+MATMULS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::matmul", "mkldnn::_linear_pointwise")
+
+
+def print_profile(step, steps: int = 3) -> None:
+    """Self CPU time of ``steps`` calls of ``step`` by operator: matmuls, the optimiser
+    (ops under ``Optimizer.step``), everything else, and the heaviest operators."""
+    from torch.profiler import ProfilerActivity, profile
+
+    step()
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(steps):
+            step()
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    mm = sum(e.self_cpu_time_total for e in events if e.key in MATMULS)
+    optim = sum(e.cpu_time_total for e in events if e.key.startswith("Optimizer.step"))
+    print(
+        f"profile ({steps} steps): self CPU {total / 1e6 / steps:.3f} s per step; matmuls "
+        f"{100 * mm / total:.0f}%, optimiser step {100 * optim / total:.0f}% (incl. its ops), "
+        f"other ops {100 * (total - mm - optim) / total:.0f}%"
+    )
+    top = sorted(events, key=lambda e: -e.self_cpu_time_total)[:12]
+    for e in top:
+        print(f"  {e.key:40s} {100 * e.self_cpu_time_total / total:5.1f}%  calls {e.count}")
 
 
 def main() -> None:
@@ -146,8 +187,11 @@ def main() -> None:
     ap.add_argument("--paper-scans", type=int, default=4, help="K for the paper size")
     ap.add_argument("--paper-samples", type=int, default=4096, help="S for the paper size")
     ap.add_argument("--only", choices=["demo", "paper"], help="run one configuration")
+    ap.add_argument("--precision", choices=["auto", "bf16", "fp32"], default="auto")
+    ap.add_argument("--profile", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    amp = autocast_dtype(args.precision, "cpu")
     results = []
     for name, path in (("demo", "config/config.yaml"), ("paper", "config/paper.yaml")):
         if args.only and args.only != name:
@@ -159,11 +203,11 @@ def main() -> None:
             k, s = train_cfg.scans_per_batch, train_cfg.samples_per_scan
         else:
             k, s = args.paper_scans, args.paper_samples
-        results.append(bench(name, model_cfg, k, s, args.repeat))
+        results.append(bench(name, model_cfg, k, s, args.repeat, amp, args.profile))
         print(json.dumps(results[-1], indent=1), flush=True)
-    a = torch.randn(4096, 4096, dtype=torch.bfloat16)
+    a = torch.randn(4096, 4096, dtype=amp or torch.float32)
     big_s = best_time(lambda: a @ a, args.repeat)
-    print(json.dumps({"ceiling_4096_bf16_tflops": 2 * 4096**3 / big_s / 1e12}), flush=True)
+    print(json.dumps({f"ceiling_4096_{a.dtype}_tflops": 2 * 4096**3 / big_s / 1e12}), flush=True)
 
 
 if __name__ == "__main__":
