@@ -134,19 +134,33 @@ def pairwise_procrustes(faces: np.ndarray) -> np.ndarray:
     """All pairwise rigid fits: faces (n, K, 3) -> T (n, n, 4, 4), T[i, j] maps j onto i.
 
     Each pair uses the landmarks finite in both scans (NaN rows, e.g. covered ears, are
-    skipped); at least three must be shared.
+    skipped); at least three must be shared. The fits of one scan onto all others run as
+    one batch (n batches of n 3 x 3 SVDs, not n^2 calls).
     """
     faces = np.asarray(faces, dtype=np.float64)
     if faces.ndim != 3 or faces.shape[2] != 3 or len(faces) < 1:
         raise ValueError(f"faces must have shape (n, K, 3), got {faces.shape}")
     n = len(faces)
     seen = np.isfinite(faces).all(axis=2)
+    shared = seen.astype(np.int64) @ seen.T.astype(np.int64)
+    if shared.min() < 3:
+        i, j = np.unravel_index(np.argmin(shared), shared.shape)
+        raise ValueError(f"faces: scans {i} and {j} share {shared[i, j]} landmarks, need >= 3")
+    X = np.where(seen[..., None], faces, 0.0)
     T = np.tile(np.eye(4), (n, n, 1, 1))
     for i in range(n):
-        for j in range(i + 1, n):
-            both = seen[i] & seen[j]
-            T[i, j] = procrustes(faces[j, both], faces[i, both])
-            T[j, i] = np.linalg.inv(T[i, j])
+        both = (seen[i] & seen)[..., None]  # (n, K, 1): landmarks seen in scan i and scan j
+        count = both.sum(axis=1)
+        ms = np.where(both, X, 0.0).sum(axis=1) / count  # scan j's centroids (n, 3)
+        md = np.where(both, X[i], 0.0).sum(axis=1) / count  # scan i's, per pair
+        a = np.where(both, X - ms[:, None], 0.0)
+        b = np.where(both, X[i] - md[:, None], 0.0)
+        U, _, Vt = np.linalg.svd(np.einsum("jkd,jke->jde", b, a))
+        U[:, :, 2] *= np.where(np.linalg.det(U @ Vt) < 0, -1.0, 1.0)[:, None]
+        R = U @ Vt
+        T[i, :, :3, :3] = R
+        T[i, :, :3, 3] = md - np.einsum("jab,jb->ja", R, ms)
+    T[np.arange(n), np.arange(n)] = np.eye(4)
     return T
 
 

@@ -54,8 +54,9 @@ def check_connected(edges: np.ndarray) -> None:
         raise ValueError(f"weights: frames {apart} are not connected to frame 0 by pairs > 0")
 
 
-#: Largest design matrix (entries) of the translations solved by dense least squares.
-_DENSE_LSTSQ_ENTRIES = 20_000_000
+#: Largest design matrix (entries) of the translations solved by dense least squares (up to
+#: 126 scans with every pair; the normal equations agree to ~1e-13 mm and are faster).
+_DENSE_LSTSQ_ENTRIES = 2_000_000
 
 
 def pair_translations(P: np.ndarray, T: np.ndarray, w: np.ndarray) -> np.ndarray:

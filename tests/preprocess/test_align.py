@@ -14,6 +14,7 @@ from i3dmm.preprocess.align import (
     chain_to_reference,
     dataset_scale,
     keep_previous,
+    pairwise_procrustes,
     relative_error,
     synchronise,
     transform_change,
@@ -290,3 +291,23 @@ def test_rigid_face_patch_is_the_ball_around_eyes_and_nose_in_front():
 def test_align_config_rejects_unknown_refinement():
     with pytest.raises(ValueError, match="refine"):
         AlignConfig(refine="pca").check()
+
+
+def test_pairwise_procrustes_batches_equal_the_fits_one_pair_at_a_time():
+    rng = np.random.default_rng(7)
+    ears = np.array([[-70.0, -30.0, -60.0], [-72, -50, -62], [70, -30, -60], [72, -50, -62]])
+    base = np.vstack([FACE, ears, ears[::-1] + 1.0])
+    faces = np.stack([apply(T, base + rng.normal(0, 1.0, base.shape)) for T in random_poses(7, 8)])
+    faces[1, 8:12] = faces[4, 12:] = np.nan  # covered ears
+    T = pairwise_procrustes(faces)
+    for i in range(7):
+        np.testing.assert_array_equal(T[i, i], np.eye(4))
+        for j in range(7):
+            both = np.isfinite(faces[i]).all(axis=1) & np.isfinite(faces[j]).all(axis=1)
+            if i != j:
+                np.testing.assert_allclose(
+                    T[i, j], procrustes(faces[j, both], faces[i, both]), atol=1e-9
+                )
+    faces[2, 2:] = np.nan
+    with pytest.raises(ValueError, match="share 2 landmarks"):
+        pairwise_procrustes(faces)
