@@ -76,7 +76,11 @@ def generated_set(n: int, cfg: AlignConfig, cache: Path) -> dict:
     from i3dmm.synthetic.template import build_template
 
     path = cache / f"generated-{n}.npz"
-    if not path.exists():
+    larger = sorted(cache.glob("generated-*.npz"), key=lambda p: int(p.stem.split("-")[1]))
+    larger = [p for p in larger if int(p.stem.split("-")[1]) >= n]
+    if larger:  # the first n scans of a larger set are the same scans
+        path = larger[0]
+    else:
         scfg = SynthConfig(n_train_subjects=n // 6 + 1, n_test_subjects=0)
         specs = dataset_specs(scfg)[:n]
         tpl = build_template()
@@ -110,7 +114,7 @@ def generated_set(n: int, cfg: AlignConfig, cache: Path) -> dict:
             subject=np.array([s.subject for s in specs]),
             expression=np.array([s.expression for s in specs]),
         )
-    d = io.read_npz(path)
+    d = first_scans(io.read_npz(path), n, patches=False)
     o = d["offsets"]
     d["patches"] = [
         FacePatch(d["points"][a:b], d["normals"][a:b]) for a, b in zip(o[:-1], o[1:], strict=True)
@@ -118,8 +122,13 @@ def generated_set(n: int, cfg: AlignConfig, cache: Path) -> dict:
     return d
 
 
-def first_scans(d: dict, n: int) -> dict:
+def first_scans(d: dict, n: int, patches: bool = True) -> dict:
     """The first n scans of a generated set (the same scans as a set of n made alone)."""
+    if not patches:  # the arrays as stored: patches by offsets into points and normals
+        end = d["offsets"][n]
+        keep = {k: d[k][:n] for k in ("faces", "pose", "subject", "expression")}
+        rows = {k: d[k][:end] for k in ("points", "normals")}
+        return keep | rows | {"offsets": d["offsets"][: n + 1]}
     keep = ("faces", "pose", "subject", "expression", "patches")
     return {k: d[k][:n] for k in keep}
 
