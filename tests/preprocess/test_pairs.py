@@ -68,8 +68,7 @@ def test_pair_graph_is_connected_bounded_and_joins_clusters():
     assert connected_components(pairs, directed=False)[0] == 1
     assert pairs.sum(axis=1).min() >= 3
     assert np.triu(pairs).sum() <= 20 * 3 + 19
-    assert np.triu(pairs[:10, 10:]).sum() + np.triu(pairs[10:, :10]).sum() <= 19
-    assert pairs[:10, 10:].any()  # the tree's edge between the subjects
+    assert pairs[:10, 10:].sum() == 1  # the spanning tree's one edge between the subjects
     np.testing.assert_array_equal(pair_graph(faces, 0), ~np.eye(20, dtype=bool))
     np.testing.assert_array_equal(pair_graph(faces, 19), ~np.eye(20, dtype=bool))
     with pytest.raises(ValueError, match="neighbours"):
