@@ -33,6 +33,7 @@ from i3dmm.geometry.nearest import rms_distance
 from i3dmm.geometry.transforms import apply, procrustes, project_so3, rigid
 from i3dmm.preprocess.align_config import REFINE_METHODS, AlignConfig
 from i3dmm.preprocess.icp import FacePatch, refine_pairwise, sync_weights
+from i3dmm.preprocess.pairs import check_connected, pair_graph, pair_translations
 
 __all__ = ["REFINE_METHODS", "AlignConfig", "Alignment", "align_scans"]
 
@@ -41,19 +42,33 @@ def pairwise_procrustes(faces: np.ndarray) -> np.ndarray:
     """All pairwise rigid fits: faces (n, K, 3) -> T (n, n, 4, 4), T[i, j] maps j onto i.
 
     Each pair uses the landmarks finite in both scans (NaN rows, e.g. covered ears, are
-    skipped); at least three must be shared.
+    skipped); at least three must be shared. The fits of one scan onto all others run as
+    one batch (n batches of n 3 x 3 SVDs, not n^2 calls).
     """
     faces = np.asarray(faces, dtype=np.float64)
     if faces.ndim != 3 or faces.shape[2] != 3 or len(faces) < 1:
         raise ValueError(f"faces must have shape (n, K, 3), got {faces.shape}")
     n = len(faces)
     seen = np.isfinite(faces).all(axis=2)
+    shared = seen.astype(np.int64) @ seen.T.astype(np.int64)
+    if shared.min() < 3:
+        i, j = np.unravel_index(np.argmin(shared), shared.shape)
+        raise ValueError(f"faces: scans {i} and {j} share {shared[i, j]} landmarks, need >= 3")
+    X = np.where(seen[..., None], faces, 0.0)
     T = np.tile(np.eye(4), (n, n, 1, 1))
     for i in range(n):
-        for j in range(i + 1, n):
-            both = seen[i] & seen[j]
-            T[i, j] = procrustes(faces[j, both], faces[i, both])
-            T[j, i] = np.linalg.inv(T[i, j])
+        both = (seen[i] & seen)[..., None]  # (n, K, 1): landmarks seen in scan i and scan j
+        count = both.sum(axis=1)
+        ms = np.where(both, X, 0.0).sum(axis=1) / count  # scan j's centroids (n, 3)
+        md = np.where(both, X[i], 0.0).sum(axis=1) / count  # scan i's, per pair
+        a = np.where(both, X - ms[:, None], 0.0)
+        b = np.where(both, X[i] - md[:, None], 0.0)
+        U, _, Vt = np.linalg.svd(np.einsum("jkd,jke->jde", b, a))
+        U[:, :, 2] *= np.where(np.linalg.det(U @ Vt) < 0, -1.0, 1.0)[:, None]
+        R = U @ Vt
+        T[i, :, :3, :3] = R
+        T[i, :, :3, 3] = md - np.einsum("jab,jb->ja", R, ms)
+    T[np.arange(n), np.arange(n)] = np.eye(4)
     return T
 
 
@@ -84,6 +99,7 @@ def synchronise(T: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
         lonely = np.flatnonzero(np.where(off, w, 0.0).sum(axis=1) == 0)
         if n > 1 and len(lonely):
             raise ValueError(f"weights: frames {lonely.tolist()} have no pair with weight > 0")
+        check_connected(np.where(off, w, 0.0) > 0)
     # Rotations: W[i, j] = w_ij R_ij ~ w_ij P_i^T P_j, so W U = D U with U = [P_1^T; ...].
     W = (T[:, :, :3, :3] * w[:, :, None, None]).transpose(0, 2, 1, 3).reshape(3 * n, 3 * n)
     W = 0.5 * (W + W.T)
@@ -94,16 +110,7 @@ def synchronise(T: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
     if np.sum(np.linalg.det(blocks) > 0) < n / 2:
         blocks = -blocks
     P = np.stack([project_so3(b).T for b in blocks])  # frame i -> common
-    # Translations: a_j - a_i = P_i t_ij for all ordered pairs i != j; gauge: sum(a) = 0.
-    rows_i, rows_j = np.nonzero(off)
-    sw = np.sqrt(w[rows_i, rows_j])
-    D = np.zeros((len(rows_i) + 1, n))
-    D[np.arange(len(rows_i)), rows_j] = sw
-    D[np.arange(len(rows_i)), rows_i] = -sw
-    D[-1] = 1.0
-    rhs = np.zeros((len(rows_i) + 1, 3))
-    rhs[:-1] = sw[:, None] * np.einsum("kab,kb->ka", P[rows_i], T[rows_i, rows_j, :3, 3])
-    a = np.linalg.lstsq(D, rhs, rcond=None)[0]
+    a = pair_translations(P, T, w)
     return np.stack([rigid(P[i], a[i]) for i in range(n)])
 
 
@@ -193,14 +200,17 @@ def _gauged(A: np.ndarray, face: np.ndarray, cfg: AlignConfig) -> Alignment:
 def align_scans(faces: np.ndarray, patches: list[FacePatch] | None, cfg: AlignConfig) -> Alignment:
     """The alignment of the training scans: landmark synchronisation (:func:`align_faces`),
     then, with ``cfg.refine == "icp"``, pairwise ICP on the rigid face patches (scan
-    frames, one per scan), re-synchronised and re-gauged from the landmarks."""
+    frames, one per scan) over the pair graph of ``cfg.refine_neighbours``, re-synchronised
+    and re-gauged from the landmarks."""
     al = align_faces(faces, cfg)
     if cfg.refine == "none":
         return al
     if patches is None or len(patches) != len(al.transforms):
         raise ValueError("refine='icp' needs one face patch per scan")
-    T, conf = refine_pairwise(al.transforms, patches, cfg)
     face = np.asarray(faces, dtype=np.float64)[:, :8]
+    aligned = np.stack([apply(A, f) for A, f in zip(al.transforms, face, strict=True)])
+    pairs = pair_graph(aligned, cfg.refine_neighbours)
+    T, conf = refine_pairwise(al.transforms, patches, cfg, pairs)
     return _gauged(synchronise(T, sync_weights(conf, cfg)), face, cfg)
 
 

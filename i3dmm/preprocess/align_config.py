@@ -59,6 +59,12 @@ class AlignConfig:
     refine_max_dist_mm: float = 6.0
     #: ICP iterations per pair.
     refine_iterations: int = 30
+    #: Pairs refined by ICP: 0 every pair (n (n - 1) / 2 ICPs); k > 0 each scan with its k
+    #: nearest scans (landmark distance after the landmark alignment) plus a spanning tree
+    #: that keeps the pair graph connected (at most n k + n - 1 ICPs), see
+    #: :func:`i3dmm.preprocess.pairs.pair_graph`. On the demo set 12 keeps the accuracy of
+    #: every pair (same-head and different-head errors within their run-to-run spread).
+    refine_neighbours: int = 12
     #: A pair's weight in the re-synchronisation is its ICP confidence (inliers / squared
     #: RMS residual) to this power. ICP between two different faces is biased by their shape
     #: difference, not only noisy, so the weights must fall faster than the inverse variance:
@@ -80,6 +86,8 @@ class AlignConfig:
             raise ValueError("preprocess.align.refine_max_dist_mm must be >= refine_kernel_mm")
         if self.refine_weight_power < 0:
             raise ValueError("preprocess.align.refine_weight_power must be >= 0")
+        if self.refine_neighbours < 0:
+            raise ValueError("preprocess.align.refine_neighbours must be >= 0")
         if self.refine_iterations < 1:
             raise ValueError("preprocess.align.refine_iterations must be >= 1")
         if self.mm_per_unit is not None and self.mm_per_unit <= 0:
