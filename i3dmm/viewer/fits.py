@@ -1,5 +1,7 @@
-"""The viewer's Fits page: a test scan and its fit in the scan's frame (mm), the fit coloured
-by its distance to the scan, and the scan's rows of the reconstruction table."""
+"""The viewer's Fits page: a test scan and one method's prediction in the scan's frame (mm),
+the prediction's distance to the scan per vertex (the page colours it on one fixed scale),
+the part of the prediction beyond the scan's extent (its neck cut and other open edges) and
+the scan's rows of the reconstruction table with their units and thresholds."""
 
 from __future__ import annotations
 
@@ -16,6 +18,17 @@ DISTANCE_STOPS = (
     (0.75, (0.369, 0.789, 0.383)),
     (1.0, (0.993, 0.906, 0.144)),
 )
+#: The methods of the reconstruction table and their meshes (model frame; ``{scan}``).
+METHODS = {
+    "i3dmm": "results/fits/{scan}/mesh.ply",
+    "mean": "results/baselines/mean/mesh.ply",
+    "nearest": "results/baselines/nearest/{scan}/mesh.ply",
+    "pca": "results/baselines/pca/{scan}/mesh.ply",
+    "linear": "results/baselines/linear/{scan}/mesh.ply",
+}
+#: A prediction vertex whose closest scan point is this close to an open edge of the scan
+#: (mm), and which is further than this from the scan, lies beyond the scan's extent.
+EDGE_MM = 0.5
 
 
 def colormap(values: np.ndarray, vmax: float) -> np.ndarray:
@@ -28,18 +41,57 @@ def colormap(values: np.ndarray, vmax: float) -> np.ndarray:
     return np.stack([np.interp(t, pos, rgb[:, k]) for k in range(3)], axis=1)
 
 
-def fit_distances_mm(fit_mm, scan_mm) -> np.ndarray:
-    """Unsigned distance (mm) of every fit vertex (V,) to the scan surface (both in mm)."""
+def open_edge_points(vertices: np.ndarray, faces: np.ndarray, step: float) -> np.ndarray:
+    """Points every ``step`` along the edges that only one face uses (the scan's open
+    boundary: neck cut, holes) -> (P, 3); empty for a closed mesh."""
+    f = np.asarray(faces, dtype=np.int64)
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    uniq, counts = np.unique(edges, axis=0, return_counts=True)
+    open_edges = uniq[counts == 1]
+    v = np.asarray(vertices, dtype=np.float64)
+    out = [np.zeros((0, 3))]
+    for a, b in open_edges:
+        n = max(int(np.ceil(np.linalg.norm(v[b] - v[a]) / step)), 1)
+        t = np.linspace(0.0, 1.0, n + 1)[:, None]
+        out.append(v[a] + t * (v[b] - v[a]))
+    return np.concatenate(out)
+
+
+def prediction_distances(pred_mm, scan_mm) -> tuple[np.ndarray, np.ndarray]:
+    """Unsigned distance (mm) of every prediction vertex (V,) to the scan surface, and
+    whether the vertex lies beyond the scan's extent (V,) bool: its closest scan point is on
+    an open edge of the scan (within :data:`EDGE_MM`) and it is further than that away."""
+    from scipy.spatial import cKDTree
+
     from i3dmm.geometry.surface import query_surface
 
-    q = query_surface(scan_mm.vertices, scan_mm.faces, np.asarray(fit_mm.vertices), sign_rays=1)
-    return np.abs(np.asarray(q.sdf, dtype=np.float64))
+    q = query_surface(scan_mm.vertices, scan_mm.faces, np.asarray(pred_mm.vertices), sign_rays=1)
+    dist = np.abs(np.asarray(q.sdf, dtype=np.float64))
+    edge = open_edge_points(scan_mm.vertices, scan_mm.faces, EDGE_MM / 2)
+    if not len(edge):
+        return dist, np.zeros(len(dist), dtype=bool)
+    d_edge, _ = cKDTree(edge).query(np.asarray(q.closest, dtype=np.float64))
+    return dist, (d_edge <= EDGE_MM) & (dist > EDGE_MM)
+
+
+def fit_distances_mm(fit_mm, scan_mm) -> np.ndarray:
+    """Unsigned distance (mm) of every fit vertex (V,) to the scan surface (both in mm)."""
+    return prediction_distances(fit_mm, scan_mm)[0]
+
+
+def methods_of(project: Project, scan: str) -> list[str]:
+    """The methods whose prediction for ``scan`` exists, in :data:`METHODS` order."""
+    return [m for m, t in METHODS.items() if project.root.joinpath(t.format(scan=scan)).exists()]
 
 
 def fit_list(project: Project) -> list[dict]:
-    """The test scans and whether their fit (``results/fits/{scan}/mesh_scan_mm.ply``) exists."""
+    """The test scans, whether their fit exists and the methods that can be shown."""
     return [
-        {"scan": s, "fitted": project.path("results", "fits", s, "mesh_scan_mm.ply").exists()}
+        {
+            "scan": s,
+            "fitted": project.path("results", "fits", s, "mesh_scan_mm.ply").exists(),
+            "methods": methods_of(project, s),
+        }
         for s in project.test_scans
     ]
 
@@ -54,31 +106,67 @@ def reconstruction_rows(project: Project, scan: str) -> list[dict]:
     return rows.replace({np.nan: None}).to_dict("records")
 
 
-def fit_view(project: Project, scan: str) -> dict:
-    """The Fits page of one test scan: the raw scan in mm, the fit in mm coloured by its
-    distance to the scan, the colour bar range and the table rows."""
+def column_labels(project: Project) -> dict[str, str]:
+    """Headers of the table's metric columns with their units and thresholds."""
+    from i3dmm.config import from_mapping
+    from i3dmm.evaluate.metrics import EvaluateConfig
+
+    keys = {"fscore_threshold_mm", "fscore_mm"}
+    ev = from_mapping(EvaluateConfig, {k: v for k, v in project.evaluate.items() if k in keys})
+    t0, (t1, t2) = ev.fscore_threshold_mm, ev.fscore_mm
+    return {
+        "chamfer_mm": "Chamfer (mm, lower is better)",
+        "fscore": f"F-score @ {t0:g} mm (%)",
+        "fscore_1mm": f"F-score @ {t1:g} mm (%)",
+        "fscore_2_5mm": f"F-score @ {t2:g} mm (%)",
+        "colour": "colour error (RGB distance, 0-1.73)",
+    }
+
+
+def prediction_mesh_mm(project: Project, scan: str, method: str):
+    """``method``'s prediction for ``scan`` in the scan's frame (mm), vertex colours kept."""
+    from i3dmm.inference.extract import to_scan_frame
+
+    if method not in METHODS:
+        raise KeyError(f"{method!r} is not a method ({sorted(METHODS)})")
+    path = project.root.joinpath(METHODS[method].format(scan=scan))
+    if method == "i3dmm" and path.with_name("mesh_scan_mm.ply").exists():
+        return io.load_mesh(path.with_name("mesh_scan_mm.ply"), scan)
+    if not path.exists():
+        raise FileNotFoundError(f"scan {scan!r} has no {method} prediction yet")
+    transform = project.path("results", "preprocessed", scan, "transform.json")
+    return to_scan_frame(io.load_mesh(path, scan), io.read_json(transform))
+
+
+def fit_view(project: Project, scan: str, method: str = "i3dmm") -> dict:
+    """The Fits page of one test scan and method: the raw scan in mm (with its texture
+    coordinates), the prediction in mm with its own vertex colours, its distance to the scan
+    per vertex, the vertices beyond the scan's extent and the table rows."""
     row = scan_row(project, scan)
     if row["split"] != "test":
         raise KeyError(f"{scan!r} is not a test scan")
-    path = project.path("results", "fits", scan, "mesh_scan_mm.ply")
-    if not path.exists():
-        raise FileNotFoundError(f"scan {scan!r} has no fit yet ({path.name})")
+    if method == "i3dmm" and not project.path("results", "fits", scan, "mesh_scan_mm.ply").exists():
+        raise FileNotFoundError(f"scan {scan!r} has no fit yet (mesh_scan_mm.ply)")
     raw = io.load_mesh(row["mesh"], scan)
     unit_mm = io.read_raw_landmarks(scan, row["landmarks"]).mm_per_unit
     scan_mm = raw.copy()
     scan_mm.vertices = np.asarray(raw.vertices, dtype=np.float64) * unit_mm
-    fit = io.load_mesh(path, scan)
-    dist = fit_distances_mm(fit, scan_mm)
-    vmax = float(max(np.percentile(dist, 95), 1e-3))
-    fit_arrays = mesh_arrays(fit)
-    fit_arrays["colors"] = colormap(dist, vmax).astype(np.float32).ravel().tolist()
+    pred = prediction_mesh_mm(project, scan, method)
+    dist, outside = prediction_distances(pred, scan_mm)
+    inside = dist[~outside] if (~outside).any() else dist
     return {
         "scan": scan,
+        "method": method,
+        "methods": methods_of(project, scan),
         "raw": mesh_arrays(scan_mm),
-        "fit": fit_arrays,
-        "vmax_mm": vmax,
-        "median_mm": float(np.median(dist)),
+        "fit": mesh_arrays(pred),
+        "distance_mm": dist.astype(np.float32).round(3).tolist(),
+        "outside": outside.astype(np.uint8).tolist(),
+        "outside_share": float(outside.mean()) if len(outside) else 0.0,
+        "median_mm": float(np.median(inside)),
+        "p95_mm": float(np.percentile(inside, 95)),
         "stops": [[p, list(c)] for p, c in DISTANCE_STOPS],
         "table": reconstruction_rows(project, scan),
+        "columns": column_labels(project),
         "landmarks": rows_or_none(raw_landmarks(project, scan) * unit_mm),
     }

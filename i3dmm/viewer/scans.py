@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import io as _bytes_io
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +21,8 @@ from i3dmm.contract import ALL_LANDMARKS, ScanError, parse_landmarks
 
 #: Lines of a log that mark a failed step.
 FAILURE = re.compile(r"(Traceback|\w*Error\b|\w*Exception\b)")
+#: How far (mm) a saved landmark may lie from the scan's surface (clicks land on it).
+SURFACE_MM = 2.0
 
 
 @dataclass(frozen=True)
@@ -33,6 +35,7 @@ class Project:
     sheet: pd.DataFrame
     apps: AppsConfig
     extract: dict
+    evaluate: dict = field(default_factory=dict)
 
     def path(self, *parts: str) -> Path:
         return self.root.joinpath(*parts)
@@ -52,7 +55,13 @@ def load_project(config_path, root=None) -> Project:
     sheet_path = Path(cfg["scans"])
     sheet = io.read_sheet(sheet_path if sheet_path.is_absolute() else root / sheet_path)
     apps = from_mapping(AppsConfig, cfg.get("apps"), prefix="apps.")
-    return Project(root=root, sheet=sheet, apps=apps, extract=dict(cfg.get("extract") or {}))
+    return Project(
+        root=root,
+        sheet=sheet,
+        apps=apps,
+        extract=dict(cfg.get("extract") or {}),
+        evaluate=dict(cfg.get("evaluate") or {}),
+    )
 
 
 def scan_row(project: Project, scan) -> pd.Series:
@@ -62,16 +71,23 @@ def scan_row(project: Project, scan) -> pd.Series:
     return project.sheet.loc[scan]
 
 
-def log_failure(project: Project, scan: str) -> str:
-    """The last failure line of the scan's logs (``logs/**/{scan}.log``, ``{scan}_*.log``),
-    or ""."""
+def _scan_logs(project: Project, scan: str) -> list[Path]:
+    """The scan's own logs: ``logs/**/{scan}.log``, ``logs/**/{scan}/*.log`` and the
+    completions' ``{scan}_{hairstyle}.log``; exact names, so ``m03`` never picks up the logs
+    of ``m03_crown300``."""
     logs = project.path("logs")
     if not logs.is_dir():
-        return ""
+        return []
+    names = {f"{scan}.log"} | {f"{scan}_{h}.log" for h in project.apps.completion_hairstyles}
+    out = [p for p in logs.rglob("*.log") if p.name in names or p.parent.name == scan]
+    return sorted(out)
+
+
+def log_failure(project: Project, scan: str) -> str:
+    """The last failure line of the scan's logs (:func:`_scan_logs`), or ""."""
+    logs = project.path("logs")
     found = ""
-    for p in sorted(logs.rglob(f"{scan}*.log")):
-        if p.stem != scan and not p.stem.startswith(f"{scan}_"):
-            continue
+    for p in _scan_logs(project, scan):
         lines = [ln for ln in io.read_text(p).splitlines() if FAILURE.search(ln)]
         if lines:
             found = f"{p.relative_to(logs)}: {lines[-1].strip()}"
@@ -239,12 +255,46 @@ def landmarks_document(scan: str, old: dict, face_3d, ears: dict) -> dict:
     return doc
 
 
+def off_surface(project: Project, scan: str, old: dict, face_3d, ears: dict) -> list[str]:
+    """Names of the landmarks of a save that moved (differ from ``old``) and lie more than
+    :data:`SURFACE_MM` from the scan's surface (a click places a landmark on it)."""
+    from i3dmm.geometry.surface import query_surface
+
+    row = scan_row(project, scan)
+    unit_mm = io.read_raw_landmarks(scan, row["landmarks"]).mm_per_unit
+
+    def rows(face, left, right):
+        out = [face or [None] * 8, left or [None] * 4, right or [None] * 4]
+        return [r for part in out for r in part]
+
+    o_ears = old.get("ears_3d") or {}
+    new = rows(face_3d, ears["left"], ears["right"])
+    before = rows(old.get("face_3d"), o_ears.get("left"), o_ears.get("right"))
+    pairs = enumerate(zip(new, before, strict=True))
+    moved = [k for k, (a, b) in pairs if a is not None and a != b]
+    if not moved:
+        return []
+    mesh = io.load_mesh(row["mesh"], scan)
+    points = np.array([new[k] for k in moved], dtype=np.float64)
+    if not np.isfinite(points).all() or np.abs(points).max() * unit_mm > 1e7:
+        far = np.ones(len(moved), dtype=bool)
+    else:
+        q = query_surface(mesh.vertices, mesh.faces, points, sign_rays=1)
+        far = np.abs(np.asarray(q.sdf)) * unit_mm > SURFACE_MM
+    return [ALL_LANDMARKS[moved[i]] for i in np.flatnonzero(far)]
+
+
 def save_landmarks(project: Project, scan: str, face_3d, ears: dict) -> Path:
     """Write a scan's corrected landmarks into the JSON the sheet names (the previous file is
-    kept next to it as ``NAME.bakK``). Returns the written path."""
+    kept next to it as ``NAME.bakK``). Moved landmarks must lie on the scan's surface
+    (:func:`off_surface`). One writer per scan at a time (the server holds a lock per scan).
+    Returns the written path."""
     path = Path(scan_row(project, scan)["landmarks"])
     old = io.read_json(path)
     doc = landmarks_document(scan, old, face_3d, ears)
+    far = off_surface(project, scan, old, doc["face_3d"], doc["ears_3d"])
+    if far:
+        raise ScanError(scan, f"landmarks {far} are more than {SURFACE_MM} mm off the surface")
     io.write_json(_backup_path(path), old)
     io.write_json(path, doc)
     return path

@@ -1,12 +1,11 @@
-"""The interactive viewer: its data functions, its HTTP API, and its pages in a real browser
-(headless Chromium from Debian, driven by playwright) on a small project: analytic head scans
-preprocessed by the workflow, a tiny model and one fit."""
+"""The interactive viewer: its data functions and its pages in a real browser (headless
+Chromium from Debian, driven by playwright) on a small project: analytic head scans
+preprocessed by the workflow, a tiny model, one fit and a mean-head baseline."""
 
 import json
 import os
-import threading
-import time
-import urllib.error
+import subprocess
+import sys
 import urllib.request
 from pathlib import Path
 
@@ -17,19 +16,16 @@ import trimesh
 
 from i3dmm import io
 from tests.support import ROOT
+from tests.support.viewer import (
+    CHROMIUM,
+    FLAGS,
+    built_project,
+    canvas_pixels,
+    get,
+    open_page,
+    start_server,
+)
 
-CHROMIUM = "/usr/bin/chromium"
-FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--no-first-run",
-    # WebGL without a GPU: ANGLE on SwiftShader (Chromium's software rasteriser)
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-]
 PAGES = ("scans", "fits", "model")
 PREPROCESS_JOBS_OF_ONE_TEST_SCAN = {
     "lift_landmarks": 1,
@@ -41,49 +37,9 @@ PREPROCESS_JOBS_OF_ONE_TEST_SCAN = {
 }
 
 
-def _tiny_fit(root: Path, scan: str, ckpt_path: Path) -> None:
-    """results/fits/{scan}: latents (a training scan's codes) and the extracted mesh in the
-    scan's frame (mm) and in the model frame."""
-    from i3dmm.inference.extract import ExtractConfig, extract_model_mesh, to_scan_frame
-    from i3dmm.model.checkpoint import load_checkpoint
-
-    ckpt = load_checkpoint(ckpt_path)
-    zg, zc = ckpt.codes([ckpt.index.scans[0]])
-    mesh, _ = extract_model_mesh(ckpt.model, zg[0], zc[0], ExtractConfig(32, 16))
-    out = root / "results" / "fits" / scan
-    io.save_torch(out / "latents.pt", {"z_geo": zg[0], "z_col": zc[0]})
-    io.write_mesh(out / "mesh.ply", mesh)
-    transform = io.read_json(root / "results" / "preprocessed" / scan / "transform.json")
-    io.write_mesh(out / "mesh_scan_mm.ply", to_scan_frame(mesh, transform))
-
-
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
-    """A project preprocessed by the workflow (3 training scans, test scan t0), with a tiny
-    model, a fit of t0 and its reconstruction rows."""
-    import pandas as pd
-    from test_apps import write_tiny_checkpoint
-    from test_preprocess_workflow import BASE, TARGETS, make_project
-
-    from tests.support.workflow import snakemake
-
-    tmp = tmp_path_factory.mktemp("viewer")
-    make_project(tmp, BASE)
-    snakemake(tmp, *TARGETS)
-    sheet = io.read_sheet(tmp / "data" / "scans.tsv")
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        ckpt = write_tiny_checkpoint(tmp / "results" / "model" / "model.pt", sheet)
-        _tiny_fit(tmp, "t0", ckpt)
-    finally:
-        torch.set_num_threads(before)
-    rows = [
-        {"scan": "t0", "method": "fit", "region": r, "chamfer_mm": c, "fscore": f}
-        for r, c, f in (("face", 1.5, 0.9), ("head", 2.5, 0.8))
-    ]
-    io.write_table(tmp / "results" / "tables" / "reconstruction.csv", pd.DataFrame(rows))
-    return tmp
+    return built_project(tmp_path_factory, "viewer")
 
 
 @pytest.fixture(scope="module")
@@ -95,16 +51,11 @@ def project(built):
 
 @pytest.fixture(scope="module")
 def server(project):
-    from i3dmm.viewer.server import ViewerApp, make_server
-
     before = torch.get_num_threads()
     torch.set_num_threads(project.apps.viewer.threads)
-    srv = make_server(ViewerApp(project), "127.0.0.1", 0)
-    thread = threading.Thread(target=srv.serve_forever, daemon=True)
-    thread.start()
-    yield f"http://127.0.0.1:{srv.server_address[1]}"
-    srv.shutdown()
-    srv.server_close()
+    url, stop = start_server(project)
+    yield url
+    stop()
     torch.set_num_threads(before)
 
 
@@ -120,43 +71,11 @@ def browser():
         b.close()
 
 
-def open_page(browser, server, name: str):
-    page = browser.new_page(viewport={"width": 1280, "height": 800})
-    t0 = time.perf_counter()
-    page.goto(f"{server}/#{name}")
-    page.wait_for_function(
-        f"window.viewer && window.viewer.ready && window.viewer.page === '{name}'", timeout=120000
-    )
-    seconds = time.perf_counter() - t0
-    assert page.evaluate("window.viewer.error || ''") == ""
-    return page, seconds
+def chamfer(a: np.ndarray, b: np.ndarray) -> float:
+    """Symmetric mean nearest-vertex distance of two point sets (same units)."""
+    from scipy.spatial import cKDTree
 
-
-def canvas_pixels(page) -> np.ndarray:
-    from io import BytesIO
-
-    from PIL import Image
-
-    return np.asarray(Image.open(BytesIO(page.locator("#canvas").screenshot())).convert("RGB"))
-
-
-def post(url: str, body) -> tuple[int, dict]:
-    req = urllib.request.Request(
-        url, json.dumps(body).encode(), {"Content-Type": "application/json"}
-    )
-    try:
-        with urllib.request.urlopen(req) as res:
-            return res.status, json.loads(res.read())
-    except urllib.error.HTTPError as exc:
-        return exc.code, json.loads(exc.read())
-
-
-def get(url: str) -> int:
-    try:
-        with urllib.request.urlopen(url) as res:
-            return res.status
-    except urllib.error.HTTPError as exc:
-        return exc.code
+    return 0.5 * (cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
 
 
 # --- data functions ------------------------------------------------------------------------------
@@ -179,11 +98,13 @@ def test_scan_list_has_qa_status_and_flags_a_moved_landmark(project):
     assert flagged(project, "a0", moved) == [4]
 
 
-def test_failures_come_from_the_scan_logs(project, built):
+def test_failures_come_from_the_scan_logs_by_exact_id(project, built):
     from i3dmm.viewer.scans import log_failure
 
     log = built / "logs" / "crop" / "b0.log"
     before = log.read_text()
+    other = built / "logs" / "crop" / "b0_crown300.log"  # another scan's id, b0 a prefix
+    completion = built / "logs" / "apps" / "completion" / "t0_long.log"
     try:
         log.write_text(before + "i3dmm.contract.ScanError: scan 'b0': mesh is empty\n")
         assert (
@@ -191,8 +112,16 @@ def test_failures_come_from_the_scan_logs(project, built):
             "mesh is empty"
         )
         assert log_failure(project, "b") == "" and log_failure(project, "a0") == ""
+        log.write_text(before)
+        other.write_text("ValueError: scan 'b0_crown300': head does not fit the unit cube\n")
+        assert log_failure(project, "b0") == ""
+        completion.parent.mkdir(parents=True, exist_ok=True)
+        completion.write_text("RuntimeError: completion failed\n")
+        assert log_failure(project, "t0").startswith("apps/completion/t0_long.log: Runtime")
     finally:
         log.write_text(before)
+        other.unlink(missing_ok=True)
+        completion.unlink(missing_ok=True)
 
 
 def test_save_keeps_units_and_a_backup_and_checks_the_contract(project, tmp_path):
@@ -224,56 +153,75 @@ def test_textured_mesh_goes_to_the_page_with_uv_and_png():
     assert texture_bytes(trimesh.creation.box()) is None
 
 
-def test_model_sliders_round_trip_and_transfer(project, built):
-    from i3dmm.viewer.model import apply_sliders, base_codes, coefficients, open_model
+def test_sliders_are_offsets_from_the_base_and_a_fit_is_kept_exactly(project, built):
+    from i3dmm.viewer.model import apply_offsets, base_codes, coefficients, open_model
 
     session = open_model(built / "results" / "model" / "model.pt", project.apps)
     fits = {"t0": built / "results" / "fits" / "t0" / "latents.pt"}
-    zg, zc = base_codes(session, {"kind": "sample", "seed": 4}, fits)
-    zg2, zc2 = apply_sliders(session, zg, zc, coefficients(session, zg, zc))
-    assert np.allclose(zg2, zg, atol=1e-5) and np.allclose(zc2, zc, atol=1e-5)
-    moved, _ = apply_sliders(session, zg, zc, {"geo_id": [2.0]})
-    assert not np.allclose(moved, zg)
-    mean_g, mean_c = base_codes(session, {"kind": "mean"}, fits)
     fit_g, fit_c = base_codes(session, {"kind": "fit", "scan": "t0"}, fits)
+    coef = coefficients(session, fit_g, fit_c)
+    assert coef["geo_ex"][0] == pytest.approx(5.0, abs=1e-3)  # beyond the +-3 sd range
+    zg, zc = apply_offsets(session, fit_g, fit_c, {"geo_ex": [0.0, 0.0], "geo_id": [0.0]})
+    assert np.array_equal(zg, fit_g) and np.array_equal(zc, fit_c)  # as fitted, exactly
+    zg, zc = apply_offsets(session, fit_g, fit_c, {"geo_id": [2.0]})
+    moved = coefficients(session, zg, zc)
+    assert moved["geo_id"][0] == pytest.approx(coef["geo_id"][0] + 2.0, abs=1e-4)
+    assert moved["geo_ex"][0] == pytest.approx(5.0, abs=1e-3)  # the other spaces unchanged
+    with pytest.raises(ValueError, match="geo_id"):
+        apply_offsets(session, fit_g, fit_c, {"geo_id": [3.5]})  # beyond slider_sigmas
+    with pytest.raises(ValueError, match="offsets"):
+        apply_offsets(session, fit_g, fit_c, {"z": [1.0]})
     tg, tc = base_codes(session, {"kind": "transfer", "geometry": "t0", "colour": "t0"}, fits)
     assert np.array_equal(tg, fit_g) and np.array_equal(tc, fit_c)
     with pytest.raises(KeyError):
         base_codes(session, {"kind": "fit", "scan": "../results/model/model"}, fits)
 
 
-def test_fit_view_colours_the_fit_by_distance(project):
-    from i3dmm.viewer.fits import DISTANCE_STOPS, colormap, fit_view
+def test_a_stale_head_build_stops(project, built):
+    from i3dmm.viewer.model import Cancelled, base_codes, head_mesh, open_model
+
+    session = open_model(built / "results" / "model" / "model.pt", project.apps)
+    zg, zc = base_codes(session, {"kind": "mean"}, {})
+    calls = []
+
+    def stale():
+        calls.append(1)
+        return len(calls) > 2
+
+    with pytest.raises(Cancelled):
+        head_mesh(session, zg, zc, project.apps.viewer.resolution, stale=stale)
+    assert len(calls) == 3
+    mesh, _ = head_mesh(session, zg, zc, project.apps.viewer.coarse_resolution, stale=lambda: False)
+    assert len(mesh.faces) > 0
+
+
+def test_fit_view_gives_distances_and_the_part_beyond_the_scan(project):
+    from i3dmm.viewer.fits import DISTANCE_STOPS, colormap, fit_view, prediction_distances
 
     rgb = colormap(np.array([0.0, 2.5, 5.0, 99.0]), 5.0)
     assert np.allclose(rgb[0], DISTANCE_STOPS[0][1]) and np.allclose(rgb[1], DISTANCE_STOPS[2][1])
     assert np.allclose(rgb[2], rgb[3]) and np.allclose(rgb[3], DISTANCE_STOPS[-1][1])
+    # a scan that is the upper half of a sphere (open at the equator), the full sphere as fit
+    sphere = trimesh.creation.icosphere(4, radius=100.0)
+    upper = sphere.copy()
+    upper.update_faces(upper.triangles_center[:, 2] > 0)
+    upper.remove_unreferenced_vertices()
+    dist, outside = prediction_distances(sphere, upper)
+    z = sphere.vertices[:, 2]
+    assert dist[z > 1].max() < 1e-3 and not outside[z > 1].any()
+    assert outside[z < -5].all() and np.allclose(dist[z < -5], np.hypot(100, z[z < -5]) - 100)
     v = fit_view(project, "t0")
     n = len(v["fit"]["positions"]) // 3
-    assert len(v["fit"]["colors"]) == 3 * n and v["vmax_mm"] > 0
+    assert len(v["distance_mm"]) == n and len(v["outside"]) == n and "colors" in v["fit"]
+    assert v["methods"] == ["i3dmm", "mean"] and v["raw"]["positions"]
     assert [r["region"] for r in v["table"]] == ["face", "head"]
+    assert "mm" in v["columns"]["chamfer_mm"] and "2.7 mm" in v["columns"]["fscore"]
+    mean = fit_view(project, "t0", "mean")
+    assert mean["method"] == "mean" and len(mean["distance_mm"]) == len(mean["outside"])
     with pytest.raises(KeyError):
         fit_view(project, "a0")  # a training scan has no fit page
-
-
-# --- the HTTP API: only scan ids of the sheet, never paths ---------------------------------------
-
-
-def test_api_refuses_unknown_scans_and_paths(server, built):
-    files = sorted((built / "data").rglob("*"))
-    before = {p: p.read_bytes() for p in files if p.is_file()}
-    body = {"face_3d": np.zeros((8, 3)).tolist(), "ears_3d": {"left": None, "right": None}}
-    for scan in ("nope", "..%2F..%2Fconfig%2Fconfig", "%2Fetc%2Fpasswd", "t0%2F..%2Fa0"):
-        code, out = post(f"{server}/api/scans/{scan}/landmarks", body)
-        assert code == 404, (scan, out)
-    code, _ = post(f"{server}/api/scans/../../config/landmarks", body)
-    assert code == 404
-    code, out = post(f"{server}/api/scans/t0/landmarks", {"face_3d": [[0, 0]], "ears_3d": {}})
-    assert code == 400 and "t0" in out["error"]
-    for url in ("/static/../scans.py", "/static/%2e%2e/server.py", "/api/scans/t0/../../x"):
-        assert get(server + url) == 404
-    after = {p: p.read_bytes() for p in sorted((built / "data").rglob("*")) if p.is_file()}
-    assert after == before  # nothing written, nothing added
+    with pytest.raises(KeyError):
+        fit_view(project, "t0", "../../x")
 
 
 # --- pages in a real browser ----------------------------------------------------------------------
@@ -288,6 +236,7 @@ def test_each_page_renders_a_non_blank_3d_view(browser, server):
         drawn = (np.abs(px.astype(int) - 255).sum(axis=2) > 30).mean()
         assert drawn > 0.03, f"{name}: only {drawn:.1%} of the canvas is drawn"
         assert px.reshape(-1, 3).std(axis=0).max() > 20
+        assert page.locator("#caption").inner_text().strip()  # every page names what it shows
         print(f"page {name}: loaded in {seconds:.2f} s, {page.evaluate('window.viewer.loadMs')}")
         if shots:
             page.screenshot(path=str(Path(shots) / f"viewer_{name}.png"))
@@ -296,9 +245,9 @@ def test_each_page_renders_a_non_blank_3d_view(browser, server):
 
 def test_click_places_an_ear_landmark_and_save_moves_only_that_scan(browser, server, built):
     import open3d as o3d
-    from test_preprocess_workflow import TARGETS
 
     from tests.support.workflow import planned_jobs
+    from tests.workflow.test_preprocess_rules import TARGETS
 
     page, _ = open_page(browser, server, "scans")
     page.click("tr.scan[data-scan=t0]")
@@ -319,6 +268,7 @@ def test_click_places_an_ear_landmark_and_save_moves_only_that_scan(browser, ser
     surface = np.asarray(ray["origin"]) + t_hit * np.asarray(ray["direction"])
     page.mouse.click(x, y)
     placed = np.asarray(page.evaluate("window.viewer.landmarks[8]"))
+    assert page.evaluate("window.viewer.active") == 8  # no auto-advance
     lm_path = built / "data" / "scans" / "t0" / "landmarks.json"
     old = io.read_json(lm_path)
     mm = {"mm": 1.0, "cm": 10.0, "m": 1000.0}[old["units"]]
@@ -332,6 +282,9 @@ def test_click_places_an_ear_landmark_and_save_moves_only_that_scan(browser, ser
     assert np.allclose(saved.ears_3d[1:4], np.asarray(old["ears_3d"]["left"])[1:])
     assert np.isnan(saved.ears_3d[4:]).all() and np.allclose(saved.face_3d, old["face_3d"])
     assert io.read_json(lm_path.with_name("landmarks.json.bak1")) == old
+    assert "snakemake" in page.locator("#save-msg").inner_text()  # the update command stays
+    page.wait_for_timeout(500)
+    assert "snakemake" in page.locator("#save-msg").inner_text()
     page.close()
     assert planned_jobs(built, *TARGETS) == PREPROCESS_JOBS_OF_ONE_TEST_SCAN
 
@@ -353,10 +306,91 @@ def test_moving_a_slider_changes_the_mesh(browser, server):
     page.close()
 
 
-def test_cli_view_serves_the_project_on_localhost(built):
-    import subprocess
-    import sys
+def test_model_page_shows_a_loaded_fit_exactly(browser, server, project, built):
+    from i3dmm.inference.extract import extract_model_mesh
+    from i3dmm.viewer.model import head_config, open_model
 
+    session = open_model(
+        built / "results" / "model" / "model.pt", project.apps, "cpu", project.extract
+    )
+    latents = io.load_torch(built / "results" / "fits" / "t0" / "latents.pt")
+    res = project.apps.viewer.resolution
+    truth, _ = extract_model_mesh(
+        session.ckpt.model, latents["z_geo"], latents["z_col"], head_config(session, res)
+    )
+    mm = io.read_json(built / "results" / "preprocessed" / "t0" / "transform.json")["mm_per_unit"]
+
+    def shown_mm():
+        m = page.evaluate("window.viewer.shownMesh()")
+        return np.asarray(m["positions"]).reshape(-1, 3) * mm
+
+    page, _ = open_page(browser, server, "model")
+    page.select_option("#fit-select", "t0")
+    page.click("#show-fit")
+    page.wait_for_function(f"window.viewer.ready && window.viewer.meshResolution === {res}")
+    assert chamfer(shown_mm(), np.asarray(truth.vertices) * mm) < 0.1
+    assert page.locator("#caption").inner_text().startswith("fit of t0, as fitted")
+    assert page.input_value("#fit-select") == "t0"  # the dropdown keeps its choice
+    assert float(page.input_value("#s-geo_ex-0")) == 0.0  # offsets from the fit
+    assert "→ 5.00 sd" in page.locator("#v-geo_ex-0").inner_text()  # its coefficient shown
+    version = page.evaluate("window.viewer.meshVersion")
+    page.evaluate(
+        """() => { const el = document.getElementById('s-geo_id-0');
+        el.value = 2; el.dispatchEvent(new Event('change')); }"""
+    )
+    page.wait_for_function(f"window.viewer.ready && window.viewer.meshVersion >= {version + 2}")
+    assert chamfer(shown_mm(), np.asarray(truth.vertices) * mm) > 0.1
+    page.click("#as-fitted")
+    page.wait_for_function(f"window.viewer.ready && window.viewer.meshVersion >= {version + 4}")
+    assert chamfer(shown_mm(), np.asarray(truth.vertices) * mm) < 0.1
+    page.select_option("#geo-fit", "t0")
+    page.click("#transfer")
+    page.wait_for_function("window.viewer.ready && window.viewer.model.base.kind === 'transfer'")
+    assert page.input_value("#geo-fit") == "t0" and page.input_value("#col-fit") == "t0"
+    assert "geometry of t0, colours of t0" in page.locator("#caption").inner_text()
+    page.close()
+
+
+def test_exports_download_a_valid_ply_png_and_codes(browser, server, project):
+    page, _ = open_page(browser, server, "model")
+    n = page.evaluate("window.viewer.shownMesh().positions.length") // 3
+    with page.expect_download() as d:
+        page.click("#export-ply")
+    mesh = trimesh.load(d.value.path(), file_type="ply", process=False)
+    assert len(mesh.vertices) == n and len(mesh.faces) > 0
+    assert np.asarray(mesh.visual.vertex_colors).std() > 0  # the head's colours
+    with page.expect_download() as d:
+        page.click("#export-png")
+    assert Path(d.value.path()).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with page.expect_download() as d:
+        page.click("#export-codes")
+    codes = json.loads(Path(d.value.path()).read_text())
+    assert codes["base"] == {"kind": "mean"} and len(codes["z_geo"]) > 0
+    page.keyboard.press("?")
+    assert page.locator("#help").is_visible() and "Ctrl+Z" in page.locator("#help").inner_text()
+    page.keyboard.press("Escape")
+    assert not page.locator("#help").is_visible()
+    page.close()
+
+
+def test_fits_page_uses_one_fixed_scale_for_every_prediction(browser, server):
+    page, _ = open_page(browser, server, "fits")
+    bars = []
+    for method in ("i3dmm", "mean"):
+        page.select_option("#method", method)
+        page.wait_for_function(f"window.viewer.ready && window.viewer.fits.method === '{method}'")
+        bars.append(page.evaluate("window.viewer.colourBar"))
+        colour = page.evaluate("window.viewer.fitColour(5)")
+        assert colour == pytest.approx([0.128, 0.567, 0.551], abs=1e-6)  # 5 of 10 mm: middle
+    assert bars[0] == bars[1] and bars[0]["max"] == 10 and bars[0]["ticks"][-1] == 10
+    assert "Chamfer (mm" in page.locator("#fit-table").inner_text()
+    page.fill("#scale", "20")
+    page.dispatch_event("#scale", "change")
+    assert page.evaluate("window.viewer.colourBar.max") == 20
+    page.close()
+
+
+def test_cli_view_serves_the_project_on_localhost(built):
     from i3dmm.cli import build_parser
 
     args = build_parser().parse_args(["view", "--config", "c.yaml", "--port", "9001"])
@@ -375,6 +409,8 @@ def test_cli_view_serves_the_project_on_localhost(built):
         with urllib.request.urlopen(url + "/") as res:
             assert b'src="/static/app.js"' in res.read()
         assert get(url + "/static/vendor/three.module.min.js") == 200  # vendored, offline
+        for module in ("core.js", "scans.js", "fits.js", "model.js"):
+            assert get(url + "/static/" + module) == 200
     finally:
         proc.terminate()
         proc.wait(timeout=30)
