@@ -222,7 +222,10 @@ class Handler(BaseHTTPRequestHandler):
         self.send_header("Content-Length", str(len(body)))
         self.send_header("Cache-Control", "no-store")
         self.end_headers()
-        self.wfile.write(body)
+        try:
+            self.wfile.write(body)
+        except (BrokenPipeError, ConnectionResetError):  # the page dropped a stale request
+            log.debug("%s %s: the client went away", self.command, self.path)
 
     def _json(self, code: int, obj) -> None:
         self._send(code, json.dumps(obj, allow_nan=False).encode(), "application/json")

@@ -30,7 +30,7 @@ FLAGS = [
 
 
 def tiny_fit(root: Path, scan: str, ckpt_path: Path) -> None:
-    """results/fits/{scan}: latents (a training scan's codes with its first expression
+    """results/fits/{scan}: latents (a training scan's codes with its first identity
     coefficient set to 5 sd, beyond any slider range) and the extracted mesh in the model frame
     and in the scan's frame (mm), with the project's extraction settings at 32^3."""
     from i3dmm.apps.latent import latent_pca, latent_space_from_checkpoint, set_component
@@ -42,8 +42,8 @@ def tiny_fit(root: Path, scan: str, ckpt_path: Path) -> None:
     zg, zc = ckpt.codes([ckpt.index.scans[0]])
     space = latent_space_from_checkpoint(ckpt)
     parts = space.split(zg[0].double().numpy(), zc[0].double().numpy())
-    pca = latent_pca(space.tables["geo_ex"])
-    parts["geo_ex"] = set_component(parts["geo_ex"], pca, 0, 5.0 * float(pca.std[0]))
+    pca = latent_pca(space.tables["geo_id"])
+    parts["geo_id"] = set_component(parts["geo_id"], pca, 0, 5.0 * float(pca.std[0]))
     z_geo, z_col = (torch.as_tensor(z) for z in space.join(parts))
     section = load_yaml(root / "config" / "config.yaml").get("extract") or {}
     cfg = from_mapping(ExtractConfig, section | {"resolution": 32, "coarse_resolution": 16})

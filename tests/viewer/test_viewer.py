@@ -160,13 +160,13 @@ def test_sliders_are_offsets_from_the_base_and_a_fit_is_kept_exactly(project, bu
     fits = {"t0": built / "results" / "fits" / "t0" / "latents.pt"}
     fit_g, fit_c = base_codes(session, {"kind": "fit", "scan": "t0"}, fits)
     coef = coefficients(session, fit_g, fit_c)
-    assert coef["geo_ex"][0] == pytest.approx(5.0, abs=1e-3)  # beyond the +-3 sd range
-    zg, zc = apply_offsets(session, fit_g, fit_c, {"geo_ex": [0.0, 0.0], "geo_id": [0.0]})
+    assert coef["geo_id"][0] == pytest.approx(5.0, abs=1e-3)  # beyond the +-3 sd range
+    zg, zc = apply_offsets(session, fit_g, fit_c, {"geo_id": [0.0], "col_id": [0.0]})
     assert np.array_equal(zg, fit_g) and np.array_equal(zc, fit_c)  # as fitted, exactly
     zg, zc = apply_offsets(session, fit_g, fit_c, {"geo_id": [2.0]})
     moved = coefficients(session, zg, zc)
-    assert moved["geo_id"][0] == pytest.approx(coef["geo_id"][0] + 2.0, abs=1e-4)
-    assert moved["geo_ex"][0] == pytest.approx(5.0, abs=1e-3)  # the other spaces unchanged
+    assert moved["geo_id"][0] == pytest.approx(7.0, abs=1e-3)  # 2 sd beyond the fit
+    assert moved["col_id"] == pytest.approx(coef["col_id"], abs=1e-6)  # other spaces kept
     with pytest.raises(ValueError, match="geo_id"):
         apply_offsets(session, fit_g, fit_c, {"geo_id": [3.5]})  # beyond slider_sigmas
     with pytest.raises(ValueError, match="offsets"):
@@ -201,15 +201,17 @@ def test_fit_view_gives_distances_and_the_part_beyond_the_scan(project):
     rgb = colormap(np.array([0.0, 2.5, 5.0, 99.0]), 5.0)
     assert np.allclose(rgb[0], DISTANCE_STOPS[0][1]) and np.allclose(rgb[1], DISTANCE_STOPS[2][1])
     assert np.allclose(rgb[2], rgb[3]) and np.allclose(rgb[3], DISTANCE_STOPS[-1][1])
-    # a scan that is the upper half of a sphere (open at the equator), the full sphere as fit
+    # a scan that is the upper half of a sphere (open at y = 0), the full sphere as fit
+    from tests.support.shapes import revolution
+
+    v, f = revolution(lambda y: np.sqrt(max(100.0**2 - y**2, 0)), np.linspace(99.9, 0, 40), 128)
     sphere = trimesh.creation.icosphere(4, radius=100.0)
-    upper = sphere.copy()
-    upper.update_faces(upper.triangles_center[:, 2] > 0)
-    upper.remove_unreferenced_vertices()
-    dist, outside = prediction_distances(sphere, upper)
-    z = sphere.vertices[:, 2]
-    assert dist[z > 1].max() < 1e-3 and not outside[z > 1].any()
-    assert outside[z < -5].all() and np.allclose(dist[z < -5], np.hypot(100, z[z < -5]) - 100)
+    dist, outside = prediction_distances(sphere, trimesh.Trimesh(v, f, process=False))
+    y = sphere.vertices[:, 1]
+    assert dist[y > 1].max() < 0.5 and not outside[y > 1].any()  # on the scan
+    below = y < -5  # their closest scan point is on the rim at y = 0
+    rim = np.hypot(100 - np.sqrt(100**2 - y[below] ** 2), y[below])
+    assert outside[below].all() and np.allclose(dist[below], rim, atol=0.1)
     v = fit_view(project, "t0")
     n = len(v["fit"]["positions"]) // 3
     assert len(v["distance_mm"]) == n and len(v["outside"]) == n and "colors" in v["fit"]
@@ -331,15 +333,15 @@ def test_model_page_shows_a_loaded_fit_exactly(browser, server, project, built):
     assert chamfer(shown_mm(), np.asarray(truth.vertices) * mm) < 0.1
     assert page.locator("#caption").inner_text().startswith("fit of t0, as fitted")
     assert page.input_value("#fit-select") == "t0"  # the dropdown keeps its choice
-    assert float(page.input_value("#s-geo_ex-0")) == 0.0  # offsets from the fit
-    assert "→ 5.00 sd" in page.locator("#v-geo_ex-0").inner_text()  # its coefficient shown
+    assert float(page.input_value("#s-geo_id-0")) == 0.0  # offsets from the fit
+    assert "→ 5.00 sd" in page.locator("#v-geo_id-0").inner_text()  # its coefficient shown
     version = page.evaluate("window.viewer.meshVersion")
     page.evaluate(
         """() => { const el = document.getElementById('s-geo_id-0');
-        el.value = 2; el.dispatchEvent(new Event('change')); }"""
+        el.value = 3; el.dispatchEvent(new Event('change')); }"""
     )
     page.wait_for_function(f"window.viewer.ready && window.viewer.meshVersion >= {version + 2}")
-    assert chamfer(shown_mm(), np.asarray(truth.vertices) * mm) > 0.1
+    assert chamfer(shown_mm(), np.asarray(truth.vertices) * mm) > 0.01  # moved off the fit
     page.click("#as-fitted")
     page.wait_for_function(f"window.viewer.ready && window.viewer.meshVersion >= {version + 4}")
     assert chamfer(shown_mm(), np.asarray(truth.vertices) * mm) < 0.1

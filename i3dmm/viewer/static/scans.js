@@ -52,7 +52,9 @@ function drawMarkers() {
     s.position.set(...p);
     m.add(s);
     const dd = dist[k] === null ? '' : ` ${dist[k].toFixed(1)} mm`;
-    labels.push({ position: p, text: `${k + 1} ${d.names[k].replace(/_/g, ' ')}${dd}`, colour: COLOURS[k], active: k === viewer.active });
+    const flag = dist[k] !== null && dist[k] > d.flag_mm;
+    const text = k === viewer.active ? `${k + 1} ${d.names[k].replace(/_/g, ' ')}${dd}` : `${k + 1}${flag ? ' ⚑' + dd : ''}`;
+    labels.push({ position: p, text, colour: COLOURS[k], active: k === viewer.active });
   });
   st.markers = m;
   group.add(m);

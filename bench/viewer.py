@@ -1,0 +1,116 @@
+"""Viewer latency in headless Debian Chromium on a finished project: server start, each page's
+load, a slider release (16^3 preview, then the fine head) and a second release while the fine
+head of the first is being built; optionally the docs' screenshots.
+
+Run (from anywhere): .venv/bin/python bench/viewer.py --project DIR [--code DIR] [--shots DIR]
+``--code`` is the folder whose ``i3dmm`` package serves (default: this checkout), so the
+same project can be measured with two versions of the viewer.
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # the browser settings the tests use
+
+from tests.support.viewer import CHROMIUM, FLAGS  # noqa: E402
+
+
+def start(project: Path, code: Path):
+    env = dict(os.environ, PYTHONPATH=str(code))
+    cmd = [sys.executable, "-m", "i3dmm.cli", "view", "--config", "config/config.yaml"]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(
+        [*cmd, "--port", "0"], cwd=project, env=env, stdout=subprocess.PIPE, text=True
+    )
+    url = proc.stdout.readline().split()[3].rstrip("/")
+    import urllib.request
+
+    with urllib.request.urlopen(url + "/api/scans") as res:
+        res.read()
+    return proc, url, time.perf_counter() - t0
+
+
+def ready(page, name: str, timeout=300000):
+    page.wait_for_function(
+        f"window.viewer && window.viewer.ready && window.viewer.page === '{name}'", timeout=timeout
+    )
+
+
+def release(page, value: float) -> None:
+    page.evaluate(
+        f"""() => {{ const el = document.getElementById('s-geo_id-0');
+        el.value = {value}; el.dispatchEvent(new Event('input'));
+        el.dispatchEvent(new Event('change')); }}"""
+    )
+
+
+def slider_timings(page) -> dict:
+    out = {}
+    v = page.evaluate("window.viewer.meshVersion")
+    t0 = time.perf_counter()
+    release(page, 1.0)
+    page.wait_for_function(f"window.viewer.meshVersion > {v}", timeout=300000)
+    out["release_preview_s"] = time.perf_counter() - t0
+    page.wait_for_function("window.viewer.ready", timeout=300000)
+    out["release_fine_s"] = time.perf_counter() - t0
+    v = page.evaluate("window.viewer.meshVersion")
+    release(page, 2.0)
+    page.wait_for_function(f"window.viewer.meshVersion > {v}", timeout=300000)
+    v = page.evaluate("window.viewer.meshVersion")
+    page.wait_for_timeout(300)  # the fine head of this release is now being built
+    t0 = time.perf_counter()
+    release(page, -1.0)
+    page.wait_for_function(f"window.viewer.meshVersion > {v}", timeout=300000)
+    out["second_release_preview_s"] = time.perf_counter() - t0
+    page.wait_for_function("window.viewer.ready", timeout=300000)
+    out["second_release_fine_s"] = time.perf_counter() - t0
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--project", type=Path, required=True)
+    ap.add_argument("--code", type=Path, default=ROOT)
+    ap.add_argument("--shots", type=Path)
+    ap.add_argument("--fit", help="test scan loaded on the Model page for the screenshot")
+    args = ap.parse_args()
+    from playwright.sync_api import sync_playwright
+
+    proc, url, started = start(args.project.resolve(), args.code.resolve())
+    result = {"server_start_s": started}
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+            for name in ("scans", "fits", "model"):
+                page = browser.new_page(viewport={"width": 1280, "height": 800})
+                t0 = time.perf_counter()
+                page.goto(f"{url}/#{name}")
+                ready(page, name)
+                result[f"{name}_page_s"] = time.perf_counter() - t0
+                if name == "model":
+                    result |= slider_timings(page)
+                    if args.fit and page.locator("#show-fit").count():
+                        page.select_option("#fit-select", args.fit)
+                        page.click("#show-fit")
+                        page.wait_for_timeout(200)
+                        ready(page, name)
+                if args.shots:
+                    args.shots.mkdir(parents=True, exist_ok=True)
+                    page.wait_for_timeout(500)
+                    page.screenshot(path=str(args.shots / f"viewer_{name}.png"))
+                page.close()
+            browser.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    print(json.dumps({k: round(v, 2) for k, v in result.items()}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
