@@ -2,10 +2,10 @@
 // to the scan on one fixed mm scale shared by every fit (or by its own colours), the part
 // beyond the scan's extent (neck cut) in grey, side by side or overlaid with an opacity.
 import { THREE, api, buildMesh, clearGroup, esc, faceFrame, frame, group, hint, loadTexture,
-  panel, requestRender, setCaption, setStatus, viewer } from './core.js';
+  panel, requestRender, setCaption, setLabels, setStatus, viewer } from './core.js';
 
 const GREY = [0.62, 0.62, 0.62];
-const fs = { list: [], scan: null, method: 'i3dmm', data: null, texture: null, raw: null, fit: null,
+const fs = { list: [], scan: null, method: 'i3dmm', data: null, texture: null, raw: null, fit: null, views: [],
   scaleMm: 10, layout: 'side', opacity: 0.6, colour: 'distance', markBeyond: true, showScan: true, showFit: true };
 viewer.fits = fs;
 
@@ -53,24 +53,37 @@ function colourBar(d) {
 function layout(reframe) {
   const d = fs.data;
   if (!d) return;
-  const raw = fs.raw, fit = fs.fit;
-  fit.geometry.setAttribute('color', new THREE.Float32BufferAttribute(fitColours(d), 3));
-  fit.material.vertexColors = true; fit.material.color.set(0xffffff); fit.material.needsUpdate = true;
+  const raw = fs.raw;
   const box = new THREE.Box3().setFromObject(raw);
   const [front, up] = faceFrame(d.landmarks, box);
   const right = new THREE.Vector3().crossVectors(up, front).normalize();
   const overlay = fs.layout === 'overlay';
-  fit.position.set(0, 0, 0);
-  if (!overlay) fit.position.addScaledVector(right, box.getSize(new THREE.Vector3()).length() * 0.6);
-  fit.material.transparent = overlay && fs.opacity < 1;
-  fit.material.opacity = overlay ? fs.opacity : 1;
-  fit.material.depthWrite = !fit.material.transparent;
-  fit.material.polygonOffset = overlay; fit.material.polygonOffsetFactor = -1; fit.material.polygonOffsetUnits = -4;
-  raw.visible = fs.showScan; fit.visible = fs.showFit;
+  const width = box.getSize(new THREE.Vector3()).length() * 0.6;
+  const labels = [];
+  fs.views.forEach((v, i) => {
+    const fit = v.mesh;
+    fit.geometry.setAttribute('color', new THREE.Float32BufferAttribute(fitColours(v.data), 3));
+    fit.material.vertexColors = true; fit.material.color.set(0xffffff); fit.material.needsUpdate = true;
+    fit.position.set(0, 0, 0);
+    if (!overlay) fit.position.addScaledVector(right, width * (i + 1));
+    fit.material.transparent = overlay && fs.opacity < 1;
+    fit.material.opacity = overlay ? fs.opacity : 1;
+    fit.material.depthWrite = !fit.material.transparent;
+    fit.material.polygonOffset = overlay; fit.material.polygonOffsetFactor = -1; fit.material.polygonOffsetUnits = -4;
+    fit.visible = fs.showFit;
+    if (!overlay) {
+      const top = box.getCenter(new THREE.Vector3()).addScaledVector(up, box.getSize(new THREE.Vector3()).length() * 0.42).addScaledVector(right, width * (i + 1));
+      labels.push({ position: top.toArray(), text: `${v.data.method} · median ${v.data.median_mm.toFixed(2)} mm`, colour: 0x263238 });
+    }
+  });
+  raw.visible = fs.showScan;
+  if (!overlay) labels.push({ position: box.getCenter(new THREE.Vector3()).addScaledVector(up, box.getSize(new THREE.Vector3()).length() * 0.42).toArray(), text: `scan ${d.scan}`, colour: 0x263238 });
+  setLabels(labels);
   if (reframe) frame(new THREE.Box3().setFromObject(group), front, up);
   colourBar(d);
-  const what = fs.colour === 'distance' ? `coloured by distance to the scan, 0-${fs.scaleMm} mm` : 'with its own colours';
-  setCaption(`${overlay ? 'overlay' : 'left: scan ' + d.scan + ' · right'}: ${d.method} prediction ${what}`);
+  const what = fs.colour === 'distance' ? `coloured by distance to the scan, 0-${fs.scaleMm} mm` : 'with their own colours';
+  const names = fs.views.map((v) => v.data.method).join(', ');
+  setCaption(`${overlay ? 'overlay' : 'scan ' + d.scan + ' and'}: ${names} ${what}`);
   requestRender();
 }
 
@@ -91,20 +104,25 @@ function table(d) {
 async function openFit(scan, method) {
   setStatus(`loading ${method} of ${scan} ...`);
   viewer.ready = false;
-  const d = await api(`fits/${encodeURIComponent(scan)}/${encodeURIComponent(method)}`);
-  if (scan !== fs.scan || d.scan !== scan) fs.texture = d.raw.uv ? await loadTexture(`/api/scans/${encodeURIComponent(scan)}/texture.png`) : null;
-  fs.scan = scan; fs.method = method; fs.data = d;
+  const f = fs.list.find((x) => x.scan === scan);
+  const methods = fs.layout === 'all' ? f.methods : [method];
+  const views = [];
+  for (const m of methods) views.push(await api(`fits/${encodeURIComponent(scan)}/${encodeURIComponent(m)}`));
+  const d = views[methods.indexOf(method)] || views[0];
+  if (scan !== fs.scan || !fs.texture) fs.texture = d.raw.uv ? await loadTexture(`/api/scans/${encodeURIComponent(scan)}/texture.png`) : null;
+  fs.scan = scan; fs.method = d.method; fs.data = d;
   clearGroup();
   fs.raw = buildMesh(d.raw, fs.texture);
-  fs.fit = buildMesh(d.fit, null);
-  group.add(fs.raw, fs.fit);
+  fs.views = views.map((v) => ({ data: v, mesh: buildMesh(v.fit, null) }));
+  fs.fit = fs.views.find((v) => v.data.method === d.method).mesh;
+  group.add(fs.raw, ...fs.views.map((v) => v.mesh));
   layout(true);
   const sel = document.getElementById('method');
-  sel.innerHTML = d.methods.map((m) => `<option${m === method ? ' selected' : ''}>${esc(m)}</option>`).join('');
+  sel.innerHTML = d.methods.map((m) => `<option${m === d.method ? ' selected' : ''}>${esc(m)}</option>`).join('');
   document.getElementById('fit-table').innerHTML = table(d);
   panel.querySelectorAll('tr.scan').forEach((tr) => tr.classList.toggle('selected', tr.dataset.scan === scan));
   hint.textContent = 'grey: beyond the scan\'s extent (not a fit error) · double-click: orbit centre · ? help';
-  setStatus(`${scan} · ${method}`);
+  setStatus(`${scan} · ${methods.join(', ')}`);
   viewer.meshVersion += 1;
   viewer.ready = true;
 }
@@ -115,13 +133,13 @@ function controlsHtml() {
   <div>colour <select id="colour"><option value="distance">distance to the scan</option><option value="own">the prediction's own colours</option></select></div>
   <div>scale 0 – <input id="scale" type="number" min="0.5" step="0.5" value="${fs.scaleMm}" style="width:5em"> mm (the same for every fit)</div>
   <div><label><input type="checkbox" id="beyond" ${fs.markBeyond ? 'checked' : ''}> grey beyond the scan's extent</label></div>
-  <div>layout <select id="layout"><option value="side">side by side</option><option value="overlay">overlay</option></select>
+  <div>layout <select id="layout"><option value="side">side by side</option><option value="overlay">overlay</option><option value="all">every method side by side</option></select>
   opacity <input id="opacity" type="range" min="0" max="1" step="0.05" value="${fs.opacity}"></div>
   <div><label><input type="checkbox" id="show-scan" checked> scan</label> <label><input type="checkbox" id="show-fit" checked> prediction</label></div>
   <div id="fit-table"></div>`;
 }
 
-export function shownMeshes() { return [fs.raw, fs.fit].filter((m) => m && m.visible); }
+export function shownMeshes() { return [fs.raw, ...fs.views.map((v) => v.mesh)].filter((m) => m && m.visible); }
 
 export async function fitsPage() {
   const t0 = performance.now();
@@ -139,7 +157,11 @@ export async function fitsPage() {
   on('colour', 'change', (t) => { fs.colour = t.value; });
   on('scale', 'change', (t) => { const v = Number(t.value); if (v > 0) fs.scaleMm = v; });
   on('beyond', 'change', (t) => { fs.markBeyond = t.checked; });
-  on('layout', 'change', (t) => { fs.layout = t.value; });
+  document.getElementById('layout').addEventListener('change', (e) => {
+    const reload = (e.target.value === 'all') !== (fs.layout === 'all');
+    fs.layout = e.target.value;
+    if (reload && fs.scan) openFit(fs.scan, fs.method); else layout(true);
+  });
   on('opacity', 'input', (t) => { fs.opacity = Number(t.value); if (fs.layout !== 'overlay') { fs.layout = 'overlay'; document.getElementById('layout').value = 'overlay'; } });
   on('show-scan', 'change', (t) => { fs.showScan = t.checked; });
   on('show-fit', 'change', (t) => { fs.showFit = t.checked; });
