@@ -389,6 +389,9 @@ def test_fits_page_uses_one_fixed_scale_for_every_prediction(browser, server):
     page.fill("#scale", "20")
     page.dispatch_event("#scale", "change")
     assert page.evaluate("window.viewer.colourBar.max") == 20
+    page.select_option("#layout", "all")
+    page.wait_for_function("window.viewer.ready && window.viewer.fits.views.length === 2")
+    assert page.evaluate("window.viewer.fits.views.map((v) => v.data.method)") == ["i3dmm", "mean"]
     page.close()
 
 

@@ -7,6 +7,7 @@ import { THREE, api, buildMesh, canvas, clearGroup, esc, faceFrame, frame, group
 // 16 distinct colours: 8 face landmarks, left ear (4), right ear (4).
 export const COLOURS = [0xe6194b, 0x3cb44b, 0xffe119, 0x4363d8, 0xf58231, 0x911eb4, 0x42d4f4, 0xf032e6,
   0xbfef45, 0x469990, 0x9a6324, 0x800000, 0x808000, 0x000075, 0xdcbeff, 0xaaffc3];
+const RIM_MM = 5;  // flag clicks this far behind the surface beside them
 const UPDATE = '.venv/bin/python -m snakemake --cores all';
 const st = { data: null, mesh: null, markers: null, covered: { left: false, right: false },
   undo: [], redo: [], saved: null, list: [], onlyFlagged: false, lmFlagged: false, msg: null };
@@ -112,12 +113,30 @@ function restore(s) { const o = JSON.parse(s); viewer.landmarks = o.lm; st.cover
 export function undo() { if (!st.undo.length) return; st.redo.push(snapshot()); restore(st.undo.pop()); refresh(); }
 export function redo() { if (!st.redo.length) return; st.undo.push(snapshot()); restore(st.redo.pop()); refresh(); }
 
-function placeAt(point) {
+// How far (mm) the click lies behind the surface a few pixels beside it: a click just off an
+// ear's rim lands on the skull behind it and looks right on screen.
+function behindRim(x, y, hit) {
+  const cam = hit.point.distanceTo(pickRay(x, y));
+  let worst = 0;
+  for (const [dx, dy] of [[4, 0], [-4, 0], [0, 4], [0, -4]]) {
+    const h = pick([st.mesh], x + dx, y + dy);
+    if (h) worst = Math.max(worst, cam - h.point.distanceTo(pickRay(x + dx, y + dy)));
+  }
+  return worst * st.data.mm_per_unit;
+}
+function pickRay(x, y) { return new THREE.Vector3(...viewer.pixelRay(x, y).origin); }
+
+function placeAt(point, rimMm) {
   const k = viewer.active;  // stays active: a second click refines the same landmark
   edit(() => {
     viewer.landmarks[k] = point;
     if (sideOf(k)) st.covered[sideOf(k)] = false;
   });
+  viewer.rimMm = rimMm;
+  if (rimMm > RIM_MM) {
+    st.msg = { bad: true, html: esc(`${st.data.names[k].replace(/_/g, ' ')} landed ${rimMm.toFixed(1)} mm behind the surface next to it (an edge, e.g. the ear's rim): check it from another side, or undo (Ctrl+Z)`) };
+    refresh();
+  }
 }
 
 function renderTable() {
@@ -211,7 +230,7 @@ canvas.addEventListener('pointerup', (e) => {
   down = null;
   if (moved > 3 || e.detail > 1) return;  // a drag rotates the view; a double-click re-centres
   const hit = pick([st.mesh], e.clientX, e.clientY);
-  if (hit) placeAt(hit.point.toArray());
+  if (hit) placeAt(hit.point.toArray(), behindRim(e.clientX, e.clientY, hit));
 });
 
 export function scanKey(e) {  // keyboard of the Scans page; true when handled
