@@ -120,3 +120,46 @@ def test_scripted_editing_saves_exactly_what_the_user_meant(browser, server, bui
     assert io.read_json(path) == covered
     assert landmarks(page)[8:12] == [None] * 4
     page.close()
+
+
+def test_a_click_behind_an_edge_is_flagged(browser, server, built):
+    import open3d as o3d
+
+    page, _ = open_page(browser, server, "scans")
+    page.click("tr.scan[data-scan=b0]")
+    page.wait_for_function("window.viewer.ready && window.viewer.scan === 'b0'")
+    raw = io.load_mesh(built / "data" / "scans" / "b0" / "mesh.ply")
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(np.asarray(raw.vertices, np.float32)),
+        o3d.core.Tensor(np.asarray(raw.faces, np.uint32)),
+    )
+    # look down on the head from above: beside its silhouette the rays hit the shoulders
+    lm = np.asarray(page.evaluate("window.viewer.landmarks.slice(0, 8)"), dtype=float)
+    up = lm[:4].mean(axis=0) - lm[5:7].mean(axis=0)
+    up /= np.linalg.norm(up)
+    centre = np.asarray(raw.vertices).mean(axis=0)
+    front = lm[4] - centre
+    front -= up * (front @ up)
+    page.evaluate(
+        "([p, t, u]) => window.viewer.setView(p, t, u)",
+        [(centre + up * 900).tolist(), centre.tolist(), (front / np.linalg.norm(front)).tolist()],
+    )
+    page.wait_for_timeout(200)
+    x0, y = page.evaluate(f"window.viewer.project({centre.tolist()})")
+    depth = []
+    for x in range(int(x0), int(x0) + 300):  # from the crown outwards over the shoulder
+        ray = page.evaluate(f"window.viewer.pixelRay({x}, {y})")
+        rays = o3d.core.Tensor(np.array([ray["origin"] + ray["direction"]], np.float32))
+        depth.append(float(scene.cast_rays(rays)["t_hit"].numpy()[0]))
+    d = np.asarray(depth)
+    steps = np.where(np.isfinite(d[1:]) & np.isfinite(d[:-1]), np.diff(d), -np.inf)
+    jump = int(np.argmax(steps))  # the head's silhouette (mm: b0 is in mm)
+    assert steps[jump] > 10.0
+    page.click(".lm[data-k='7']")
+    page.mouse.click(int(x0) + jump + 2, y)  # just beyond the silhouette: on the shoulder
+    assert page.evaluate("window.viewer.rimMm") > 5
+    assert "behind the surface" in page.locator("#save-msg").inner_text()
+    page.mouse.click(int(x0) + 5, y)  # on the crown
+    assert page.evaluate("window.viewer.rimMm") < 5
+    page.close()

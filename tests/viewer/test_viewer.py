@@ -309,17 +309,16 @@ def test_moving_a_slider_changes_the_mesh(browser, server):
 
 
 def test_model_page_shows_a_loaded_fit_exactly(browser, server, project, built):
-    from i3dmm.inference.extract import extract_model_mesh
-    from i3dmm.viewer.model import head_config, open_model
+    from i3dmm.config import from_mapping
+    from i3dmm.inference.extract import ExtractConfig, extract_model_mesh
+    from i3dmm.model.checkpoint import load_checkpoint
 
-    session = open_model(
-        built / "results" / "model" / "model.pt", project.apps, "cpu", project.extract
-    )
+    # the fit's extraction (the project's extract settings) at the Model page's grid
+    ckpt = load_checkpoint(built / "results" / "model" / "model.pt")
     latents = io.load_torch(built / "results" / "fits" / "t0" / "latents.pt")
     res = project.apps.viewer.resolution
-    truth, _ = extract_model_mesh(
-        session.ckpt.model, latents["z_geo"], latents["z_col"], head_config(session, res)
-    )
+    cfg = from_mapping(ExtractConfig, project.extract | {"resolution": res})
+    truth, _ = extract_model_mesh(ckpt.model, latents["z_geo"], latents["z_col"], cfg)
     mm = io.read_json(built / "results" / "preprocessed" / "t0" / "transform.json")["mm_per_unit"]
 
     def shown_mm():

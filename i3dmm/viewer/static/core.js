@@ -124,6 +124,10 @@ export function frame(box, front, up) {
   controls.update();
 }
 export function resetView() { if (home) frame(...home); }
+viewer.setView = (position, target, up) => {  // for scripts and tests: look at target
+  camera.position.set(...position); camera.up.set(...up);
+  controls.target.set(...target); controls.update(); requestRender();
+};
 
 // Front and up of a head from its face landmarks (null rows allowed), else +z / +y.
 export function faceFrame(lm, box) {
