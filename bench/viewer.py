@@ -23,7 +23,11 @@ from tests.support.viewer import CHROMIUM, FLAGS  # noqa: E402
 
 def start(project: Path, code: Path):
     env = dict(os.environ, PYTHONPATH=str(code))
-    cmd = [sys.executable, "-m", "i3dmm.cli", "view", "--config", "config/config.yaml"]
+    # -P: the project folder's own copy of i3dmm (a clone has one) must not shadow ``code``
+    which = [sys.executable, "-P", "-c", "import i3dmm.viewer as v; print(v.__file__)"]
+    served = subprocess.run(which, cwd=project, env=env, capture_output=True, text=True).stdout
+    print(f"viewer code: {served.strip()}", file=sys.stderr)
+    cmd = [sys.executable, "-P", "-m", "i3dmm.cli", "view", "--config", "config/config.yaml"]
     t0 = time.perf_counter()
     proc = subprocess.Popen(
         [*cmd, "--port", "0"], cwd=project, env=env, stdout=subprocess.PIPE, text=True
@@ -73,12 +77,49 @@ def slider_timings(page) -> dict:
     return out
 
 
+def fit_chamfers(page, project: Path) -> dict:
+    """Each fit loaded on the Model page against that fit's extraction with the project's
+    ``extract`` settings at the page's grid: symmetric mean vertex distance (mm)."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from i3dmm import io
+    from i3dmm.config import from_mapping, load_yaml
+    from i3dmm.inference.extract import ExtractConfig, extract_model_mesh
+    from i3dmm.model.checkpoint import load_checkpoint
+
+    cfg_yaml = load_yaml(project / "config" / "config.yaml")
+    res = int(page.evaluate("window.viewer.model.info.resolution"))
+    cfg = from_mapping(ExtractConfig, (cfg_yaml.get("extract") or {}) | {"resolution": res})
+    ckpt = load_checkpoint(project / "results" / "model" / "model.pt")
+    out = {}
+    for scan in page.evaluate("window.viewer.model.info.fits"):
+        v = page.evaluate("window.viewer.meshVersion")
+        page.select_option("#fit-select", scan)
+        page.click("#show-fit")
+        page.wait_for_function(
+            f"window.viewer.ready && window.viewer.meshVersion > {v} && "
+            f"window.viewer.meshResolution === {res}",
+            timeout=300000,
+        )
+        shown = np.asarray(page.evaluate("window.viewer.shownMesh().positions")).reshape(-1, 3)
+        lat = io.load_torch(project / "results" / "fits" / scan / "latents.pt")
+        truth, _ = extract_model_mesh(ckpt.model, lat["z_geo"], lat["z_col"], cfg)
+        mm = io.read_json(project / "results" / "preprocessed" / scan / "transform.json")
+        a, b = shown * mm["mm_per_unit"], np.asarray(truth.vertices) * mm["mm_per_unit"]
+        d = 0.5 * (cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
+        out[f"fit_chamfer_mm_{scan}"] = float(d)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--project", type=Path, required=True)
     ap.add_argument("--code", type=Path, default=ROOT)
     ap.add_argument("--shots", type=Path)
     ap.add_argument("--fit", help="test scan loaded on the Model page for the screenshot")
+    ap.add_argument("--scan", help="scan shown on the Scans page for the screenshot")
+    ap.add_argument("--check-fits", action="store_true", help="each fit against its extraction")
     args = ap.parse_args()
     from playwright.sync_api import sync_playwright
 
@@ -93,8 +134,15 @@ def main() -> None:
                 page.goto(f"{url}/#{name}")
                 ready(page, name)
                 result[f"{name}_page_s"] = time.perf_counter() - t0
+                if name == "scans" and args.scan:
+                    page.click(f"tr.scan[data-scan='{args.scan}']")
+                    page.wait_for_function(
+                        f"window.viewer.ready && window.viewer.scan === '{args.scan}'"
+                    )
                 if name == "model":
                     result |= slider_timings(page)
+                    if args.check_fits:
+                        result |= fit_chamfers(page, args.project.resolve())
                     if args.fit and page.locator("#show-fit").count():
                         page.select_option("#fit-select", args.fit)
                         page.click("#show-fit")
@@ -109,7 +157,7 @@ def main() -> None:
     finally:
         proc.terminate()
         proc.wait(timeout=30)
-    print(json.dumps({k: round(v, 2) for k, v in result.items()}, indent=1))
+    print(json.dumps({k: round(v, 4) for k, v in result.items()}, indent=1))
 
 
 if __name__ == "__main__":

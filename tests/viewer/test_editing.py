@@ -153,7 +153,8 @@ def test_a_click_behind_an_edge_is_flagged(browser, server, built):
         rays = o3d.core.Tensor(np.array([ray["origin"] + ray["direction"]], np.float32))
         depth.append(float(scene.cast_rays(rays)["t_hit"].numpy()[0]))
     d = np.asarray(depth)
-    steps = np.where(np.isfinite(d[1:]) & np.isfinite(d[:-1]), np.diff(d), -np.inf)
+    with np.errstate(invalid="ignore"):  # misses are inf
+        steps = np.where(np.isfinite(d[1:]) & np.isfinite(d[:-1]), np.diff(d), -np.inf)
     jump = int(np.argmax(steps))  # the head's silhouette (mm: b0 is in mm)
     assert steps[jump] > 10.0
     page.click(".lm[data-k='7']")

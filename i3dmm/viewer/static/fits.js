@@ -41,11 +41,11 @@ function colourBar(d) {
   const el = document.getElementById('colorbar');
   el.hidden = fs.colour !== 'distance';
   const ramp = d.stops.map(([p, c]) => `rgb(${c.map((x) => Math.round(x * 255)).join(',')}) ${(p * 100).toFixed(0)}%`);
-  let html = `<div class="title">distance to the scan (mm)</div><div class="ramp" style="background: linear-gradient(to top, ${ramp.join(', ')})"></div>`;
+  let html = `<div class="title">distance to the scan (mm), the same scale for every fit</div><div class="ramp" style="background: linear-gradient(to right, ${ramp.join(', ')})"></div>`;
   for (const v of ticks(fs.scaleMm)) {
-    html += `<div class="tick" style="top:${(1 - v / fs.scaleMm) * 260}px"><span>${v}${v >= fs.scaleMm ? '+' : ''}</span></div>`;
+    html += `<div class="tick" style="left:${(v / fs.scaleMm) * 320}px"><span>${v}${v >= fs.scaleMm ? '+' : ''}</span></div>`;
   }
-  if (fs.markBeyond) html += `<div class="beyond"><i></i>beyond the scan (neck cut): ${(100 * d.outside_share).toFixed(0)}%</div>`;
+  if (fs.markBeyond) html += `<div class="beyond" style="left:0; top:34px"><i></i>beyond the scan's extent (neck cut, holes): ${(100 * d.outside_share).toFixed(0)}% of the prediction</div>`;
   el.innerHTML = html;
   viewer.colourBar = { max: fs.scaleMm, ticks: ticks(fs.scaleMm) };
 }
@@ -83,7 +83,7 @@ function layout(reframe) {
   colourBar(d);
   const what = fs.colour === 'distance' ? `coloured by distance to the scan, 0-${fs.scaleMm} mm` : 'with their own colours';
   const names = fs.views.map((v) => v.data.method).join(', ');
-  setCaption(`${overlay ? 'overlay' : 'scan ' + d.scan + ' and'}: ${names} ${what}`);
+  setCaption(overlay ? `${names} prediction over scan ${d.scan}, ${what}` : `left: scan ${d.scan} · right: ${names} prediction${fs.views.length > 1 ? 's' : ''}, ${what}`);
   requestRender();
 }
 
