@@ -49,12 +49,12 @@ def open_edge_points(vertices: np.ndarray, faces: np.ndarray, step: float) -> np
     uniq, counts = np.unique(edges, axis=0, return_counts=True)
     open_edges = uniq[counts == 1]
     v = np.asarray(vertices, dtype=np.float64)
-    out = [np.zeros((0, 3))]
-    for a, b in open_edges:
-        n = max(int(np.ceil(np.linalg.norm(v[b] - v[a]) / step)), 1)
-        t = np.linspace(0.0, 1.0, n + 1)[:, None]
-        out.append(v[a] + t * (v[b] - v[a]))
-    return np.concatenate(out)
+    a, b = v[open_edges[:, 0]], v[open_edges[:, 1]]
+    n = np.maximum(np.ceil(np.linalg.norm(b - a, axis=1) / step).astype(np.int64), 1)
+    counts = n + 1
+    edge = np.repeat(np.arange(len(open_edges)), counts)
+    t = (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)) / n[edge]
+    return a[edge] + t[:, None] * (b - a)[edge]
 
 
 def prediction_distances(pred_mm, scan_mm) -> tuple[np.ndarray, np.ndarray]:
