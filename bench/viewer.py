@@ -54,26 +54,27 @@ def release(page, value: float) -> None:
     )
 
 
-def slider_timings(page) -> dict:
-    out = {}
+def after_release(page, value: float) -> tuple[float, float]:
+    """Seconds from a slider release to its preview and to its fine head (the next two mesh
+    updates of the page; a stale head is never shown)."""
     v = page.evaluate("window.viewer.meshVersion")
     t0 = time.perf_counter()
-    release(page, 1.0)
+    release(page, value)
     page.wait_for_function(f"window.viewer.meshVersion > {v}", timeout=300000)
-    out["release_preview_s"] = time.perf_counter() - t0
-    page.wait_for_function("window.viewer.ready", timeout=300000)
-    out["release_fine_s"] = time.perf_counter() - t0
+    preview = time.perf_counter() - t0
+    page.wait_for_function(f"window.viewer.meshVersion > {v + 1}", timeout=300000)
+    return preview, time.perf_counter() - t0
+
+
+def slider_timings(page) -> dict:
+    out = {}
+    out["release_preview_s"], out["release_fine_s"] = after_release(page, 1.0)
     v = page.evaluate("window.viewer.meshVersion")
     release(page, 2.0)
     page.wait_for_function(f"window.viewer.meshVersion > {v}", timeout=300000)
-    v = page.evaluate("window.viewer.meshVersion")
     page.wait_for_timeout(300)  # the fine head of this release is now being built
-    t0 = time.perf_counter()
-    release(page, -1.0)
-    page.wait_for_function(f"window.viewer.meshVersion > {v}", timeout=300000)
-    out["second_release_preview_s"] = time.perf_counter() - t0
-    page.wait_for_function("window.viewer.ready", timeout=300000)
-    out["second_release_fine_s"] = time.perf_counter() - t0
+    out["second_release_preview_s"], out["second_release_fine_s"] = after_release(page, -1.0)
+    page.wait_for_timeout(500)
     return out
 
 

@@ -32,7 +32,7 @@ SPACES = (
 )
 
 #: Points per network call of the viewer's extractions: a stale build stops within one call.
-CALL_POINTS = 4096
+CALL_POINTS = 1024
 
 
 class Cancelled(Exception):
