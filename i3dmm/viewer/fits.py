@@ -18,14 +18,8 @@ DISTANCE_STOPS = (
     (0.75, (0.369, 0.789, 0.383)),
     (1.0, (0.993, 0.906, 0.144)),
 )
-#: The methods of the reconstruction table and their meshes (model frame; ``{scan}``).
-METHODS = {
-    "i3dmm": "results/fits/{scan}/mesh.ply",
-    "mean": "results/baselines/mean/mesh.ply",
-    "nearest": "results/baselines/nearest/{scan}/mesh.ply",
-    "pca": "results/baselines/pca/{scan}/mesh.ply",
-    "linear": "results/baselines/linear/{scan}/mesh.ply",
-}
+#: The methods of the reconstruction table (their meshes: :meth:`ResultPaths.prediction`).
+METHODS = ("i3dmm", "mean", "nearest", "pca", "linear")
 #: A prediction vertex whose closest scan point is this close to an open edge of the scan
 #: (mm), and which is further than this from the scan, lies beyond the scan's extent.
 EDGE_MM = 0.5
@@ -81,7 +75,7 @@ def fit_distances_mm(fit_mm, scan_mm) -> np.ndarray:
 
 def methods_of(project: Project, scan: str) -> list[str]:
     """The methods whose prediction for ``scan`` exists, in :data:`METHODS` order."""
-    return [m for m, t in METHODS.items() if project.root.joinpath(t.format(scan=scan)).exists()]
+    return [m for m in METHODS if (project.root / project.results.prediction(scan, m)).exists()]
 
 
 def fit_list(project: Project) -> list[dict]:
@@ -89,7 +83,7 @@ def fit_list(project: Project) -> list[dict]:
     return [
         {
             "scan": s,
-            "fitted": project.path("results", "fits", s, "mesh_scan_mm.ply").exists(),
+            "fitted": project.result("fit_mesh_mm", scan=s).exists(),
             "methods": methods_of(project, s),
         }
         for s in project.test_scans
@@ -98,7 +92,7 @@ def fit_list(project: Project) -> list[dict]:
 
 def reconstruction_rows(project: Project, scan: str) -> list[dict]:
     """The scan's rows of ``results/tables/reconstruction.csv`` (empty before evaluation)."""
-    path = project.path("results", "tables", "reconstruction.csv")
+    path = project.result("reconstruction")
     if not path.exists():
         return []
     table = io.read_table(path)
@@ -129,12 +123,12 @@ def prediction_mesh_mm(project: Project, scan: str, method: str):
 
     if method not in METHODS:
         raise KeyError(f"{method!r} is not a method ({sorted(METHODS)})")
-    path = project.root.joinpath(METHODS[method].format(scan=scan))
+    path = project.root / project.results.prediction(scan, method)
     if method == "i3dmm" and path.with_name("mesh_scan_mm.ply").exists():
         return io.load_mesh(path.with_name("mesh_scan_mm.ply"), scan)
     if not path.exists():
         raise FileNotFoundError(f"scan {scan!r} has no {method} prediction yet")
-    transform = project.path("results", "preprocessed", scan, "transform.json")
+    transform = project.result("head_transform", scan=scan)
     return to_scan_frame(io.load_mesh(path, scan), io.read_json(transform))
 
 
@@ -145,7 +139,7 @@ def fit_view(project: Project, scan: str, method: str = "i3dmm") -> dict:
     row = scan_row(project, scan)
     if row["split"] != "test":
         raise KeyError(f"{scan!r} is not a test scan")
-    if method == "i3dmm" and not project.path("results", "fits", scan, "mesh_scan_mm.ply").exists():
+    if method == "i3dmm" and not project.result("fit_mesh_mm", scan=scan).exists():
         raise FileNotFoundError(f"scan {scan!r} has no fit yet (mesh_scan_mm.ply)")
     raw = io.load_mesh(row["mesh"], scan)
     unit_mm = io.read_raw_landmarks(scan, row["landmarks"]).mm_per_unit

@@ -18,6 +18,7 @@ import pandas as pd
 from i3dmm import io
 from i3dmm.apps.common import AppsConfig
 from i3dmm.contract import ALL_LANDMARKS, ScanError, parse_landmarks
+from i3dmm.io.paths import ResultPaths
 
 #: Lines of a log that mark a failed step.
 FAILURE = re.compile(r"(Traceback|\w*Error\b|\w*Exception\b)")
@@ -37,8 +38,15 @@ class Project:
     extract: dict
     evaluate: dict = field(default_factory=dict)
 
+    results: ResultPaths = field(default_factory=ResultPaths)
+
     def path(self, *parts: str) -> Path:
         return self.root.joinpath(*parts)
+
+    def result(self, name: str, **wildcards: str) -> Path:
+        """The project's result file ``name`` (a :class:`ResultPaths` template) for these
+        wildcards, e.g. ``result("fit_mesh", scan=s)``."""
+        return self.root / getattr(self.results, name).format(**wildcards)
 
     @property
     def test_scans(self) -> list[str]:
@@ -95,7 +103,7 @@ def log_failure(project: Project, scan: str) -> str:
 
 
 def _qa_rows(project: Project) -> dict[str, dict]:
-    path = project.path("results", "qa", "preprocess.tsv")
+    path = project.result("qa_table")
     if not path.exists():
         return {}
     table = pd.read_csv(path, sep="\t", dtype={"scan": str})
@@ -139,7 +147,7 @@ def raw_landmarks(project: Project, scan: str) -> np.ndarray:
     if lm.face_3d is not None:
         out[:8] = lm.face_3d
     else:
-        lifted = project.path("results", "landmarks", f"{scan}.json")
+        lifted = project.result("lifted", scan=scan)
         if lifted.exists():
             mm = np.array(
                 [[np.nan] * 3 if r is None else r for r in io.read_json(lifted)["landmarks"]]
@@ -152,8 +160,8 @@ def expected_landmarks(project: Project, scan: str) -> tuple[np.ndarray, float] 
     """Where the alignment puts the mean face's 16 landmarks in the raw scan (raw units) and
     the mm per raw unit; None before the alignment. ``results/align/{scan}.json`` maps raw
     coordinates to the canonical frame (mm), ``summary.json`` holds the mean landmarks there."""
-    rec_path = project.path("results", "align", f"{scan}.json")
-    sum_path = project.path("results", "align", "summary.json")
+    rec_path = project.result("align_record", scan=scan)
+    sum_path = project.result("align_summary")
     if not rec_path.exists() or not sum_path.exists():
         return None
     rec, summary = io.read_json(rec_path), io.read_json(sum_path)

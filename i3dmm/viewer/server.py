@@ -81,8 +81,8 @@ class ViewerApp:
     def session(self) -> model.ModelSession:
         with self.lock:
             if self._session is None:
-                rel = "results/model/model.pt"
-                path = self.project.path(*rel.split("/"))
+                rel = self.project.results.model
+                path = self.project.result("model")
                 if not path.exists():
                     raise FileNotFoundError(f"{rel} does not exist yet")
                 try:
@@ -101,7 +101,7 @@ class ViewerApp:
         """Test scan -> latents of its fit, for the fits that exist."""
         out = {}
         for s in self.project.test_scans:
-            p = self.project.path("results", "fits", s, "latents.pt")
+            p = self.project.result("fit_latents", scan=s)
             if p.exists():
                 out[s] = p
         return out
