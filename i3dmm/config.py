@@ -8,6 +8,7 @@ naming the key.
 from __future__ import annotations
 
 import dataclasses
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -17,6 +18,9 @@ from typing import Any, TypeVar
 import yaml
 
 T = TypeVar("T")
+#: A decimal number as text: YAML 1.1 (PyYAML, Snakemake's config reader) reads ``1e-4``
+#: (no dot in the mantissa) as a string, so such strings are taken as the numbers they spell.
+_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 
 
 def load_yaml(path: str | Path) -> dict:
@@ -55,6 +59,8 @@ def _coerce(name: str, value: Any, tp: Any) -> Any:
     if dataclasses.is_dataclass(tp):
         return from_mapping(tp, value, prefix=f"{name}.")
     if tp is float:
+        if isinstance(value, str) and _NUMBER.fullmatch(value.strip()):
+            return float(value)
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ValueError(f"config key {name!r} must be a number, got {value!r}")
         return float(value)

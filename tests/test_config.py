@@ -42,3 +42,14 @@ def test_defaults_and_coercion():
 def test_errors_name_the_key(mapping, message):
     with pytest.raises(ValueError, match=message):
         from_mapping(Cfg, mapping)
+
+
+def test_numbers_yaml_reads_as_strings_are_numbers():
+    import yaml
+
+    doc = yaml.safe_load("radius: 1e-4\nopt: -2.5E+3\n")  # YAML 1.1: no dot, a string
+    assert isinstance(doc["radius"], str)
+    cfg = from_mapping(Cfg, {"inner": {"radius": doc["radius"]}, "opt": doc["opt"]})
+    assert cfg.inner.radius == 1e-4 and cfg.opt == -2500.0
+    with pytest.raises(ValueError, match="'inner.radius' must be a number"):
+        from_mapping(Cfg, {"inner": {"radius": "1e-4 mm"}})

@@ -140,10 +140,13 @@ def check_ply_counts(
         )
 
 
-def check_obj_faces(scan: str, name: str, counts: tuple[int, int], faces, single: bool):
+def check_obj_faces(
+    scan: str, name: str, counts: tuple[int, int], faces, single: bool, data: bytes = b""
+):
     """Every face line of an OBJ read (trimesh drops malformed ones: ``faces`` (F, 3) must
     have at least one triangle per line); for a one-object OBJ (a scene's parts each keep
-    every vertex), few of the ``counts[0]`` vertices unused."""
+    every vertex), few of the ``counts[0]`` vertices unused. ``faces`` may index vertices split
+    at texture seams; then the OBJ text ``data`` tells which of its vertices faces use."""
     n_vertices, n_face_lines = counts
     if len(faces) < n_face_lines:
         raise ScanError(
@@ -152,7 +155,21 @@ def check_obj_faces(scan: str, name: str, counts: tuple[int, int], faces, single
             "could be read (malformed or cut-off faces)",
         )
     if single:
-        check_unused_vertices(scan, name, n_vertices, faces)
+        used = len(np.unique(np.asarray(faces))) if np.size(faces) else 0
+        looks_complete = used >= (1.0 - MAX_UNUSED_VERTEX_FRACTION) * n_vertices
+        if looks_complete and b"\nvt" in data:  # maybe split at seams: the file's own indices
+            ids = obj_face_vertex_ids(data)
+            used = len(np.unique(ids)) if ids is not None else n_vertices
+        check_unused_vertices(scan, name, n_vertices, used)
+
+
+def obj_face_vertex_ids(data: bytes) -> np.ndarray | None:
+    """The (1-based) vertex indices that the face lines of OBJ text ``data`` use, or None
+    where a face counts back from the end (negative indices)."""
+    groups = re.findall(rb"^f[ \t]+(.*)$", data, re.MULTILINE)
+    ids = re.findall(rb"(?:^|\s)(-?\d+)", b" ".join(groups))
+    out = np.array(ids, dtype=np.int64) if ids else np.zeros(0, np.int64)
+    return None if (out < 0).any() else out
 
 
 def glb_images(data: bytes) -> list[tuple[str, bytes | None, str | None]]:
@@ -200,17 +217,43 @@ def check_mesh_arrays(scan: str, name: str, vertices, faces) -> None:
         )
 
 
-def check_unused_vertices(scan: str, name: str, n_vertices: int, faces) -> None:
+def check_unused_vertices(scan: str, name: str, n_vertices: int, used) -> None:
     """Raise :class:`ScanError` when faces leave over ``MAX_UNUSED_VERTEX_FRACTION`` of the
-    ``n_vertices`` unused (a file cut short in its face block)."""
-    used = len(np.unique(np.asarray(faces))) if np.size(faces) else 0
-    unused = n_vertices - used
+    ``n_vertices`` unused (a file cut short in its face block); ``used``: how many vertices
+    the faces use, or the faces (F, 3) themselves."""
+    if not isinstance(used, int | np.integer):
+        used = len(np.unique(np.asarray(used))) if np.size(used) else 0
+    unused = n_vertices - int(used)
     if n_vertices and unused > MAX_UNUSED_VERTEX_FRACTION * n_vertices:
         raise ScanError(
             scan,
             f"mesh file {name!r}: {unused} of {n_vertices} vertices ({unused / n_vertices:.0%}) "
             "belong to no face: the file looks truncated (faces missing)",
         )
+
+
+def rgb8_image(image) -> np.ndarray:
+    """A PIL image as (H, W, 3) uint8 RGB, by what its pixels mean: 16-bit (PIL modes
+    ``I;16*`` and ``I``, as PNG's 16-bit greyscale opens) scaled from 0..65535, float (``F``)
+    from 0..1, greyscale, palette and alpha images through PIL's conversion (PIL's own
+    ``convert("RGB")`` clips 16-bit values to 255: every such texture turns white)."""
+    mode = image.mode
+    if mode.startswith("I;16") or mode == "I":
+        grey = np.asarray(image).astype(np.float64) / 257.0
+    elif mode == "F":
+        grey = np.asarray(image).astype(np.float64) * 255.0
+    else:
+        return np.asarray(image.convert("RGB"))
+    grey = np.clip(np.round(grey), 0, 255).astype(np.uint8)
+    return np.repeat(grey[..., None], 3, axis=2)
+
+
+def _rgb_extrema(image) -> list[tuple[int, int]]:
+    """(min, max) of each RGB channel of a PIL image, decoded as :func:`rgb8_image` does."""
+    if image.mode.startswith("I") or image.mode == "F":
+        rgb = rgb8_image(image)
+        return [(int(rgb[..., k].min()), int(rgb[..., k].max())) for k in range(3)]
+    return list(image.convert("RGB").getextrema())
 
 
 def check_texture_image(scan: str, name: str, data: bytes) -> None:
@@ -225,7 +268,7 @@ def check_texture_image(scan: str, name: str, data: bytes) -> None:
     try:
         with Image.open(_bytes_io.BytesIO(data)) as im:
             im.load()
-            size, extrema = im.size, im.convert("RGB").getextrema()
+            size, extrema = im.size, _rgb_extrema(im)
     except UnidentifiedImageError as exc:
         raise ScanError(
             scan,

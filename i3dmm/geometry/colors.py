@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from i3dmm.contract.meshfile import rgb8_image
 from i3dmm.geometry.surface import interpolate_on_faces
 
 #: Grey (uint8) given to meshes without any colour where a colour is required.
@@ -20,12 +21,14 @@ GREY = 180
 
 
 def bilinear_sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear texture look-up.
+    """Bilinear texture look-up with wrapping, as OBJ/MTL (``-clamp off``, the default) and
+    glTF (``REPEAT``, the default sampler) define it.
 
     Args:
         image: (H, W, C) uint8 or float texture; row 0 is the top of the image.
-        uv: (N, 2) texture coordinates, OBJ convention (u right, v up, [0, 1]); values outside
-            are clamped to the border (no wrapping).
+        uv: (N, 2) texture coordinates, OBJ convention (u right, v up); the texture repeats
+            outside [0, 1] (u and u + 1 give the same colour), and the bilinear neighbours of
+            a border texel are those across the opposite border.
 
     Returns:
         (N, C) float32, uint8 images scaled to [0, 1].
@@ -39,23 +42,24 @@ def bilinear_sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     h, w = image.shape[:2]
     img = image.astype(np.float32) / 255.0 if image.dtype == np.uint8 else image.astype(np.float32)
     # Pixel centres sit at (i + 0.5) / W; texel coordinates relative to them.
-    x = np.clip(uv[:, 0], 0.0, 1.0) * w - 0.5
-    y = (1.0 - np.clip(uv[:, 1], 0.0, 1.0)) * h - 0.5
+    x = np.mod(uv[:, 0], 1.0) * w - 0.5
+    y = np.mod(1.0 - uv[:, 1], 1.0) * h - 0.5
     x0 = np.floor(x)
     y0 = np.floor(y)
     fx = (x - x0)[:, None].astype(np.float32)
     fy = (y - y0)[:, None].astype(np.float32)
-    x0i = np.clip(x0.astype(np.int64), 0, w - 1)
-    x1i = np.clip(x0.astype(np.int64) + 1, 0, w - 1)
-    y0i = np.clip(y0.astype(np.int64), 0, h - 1)
-    y1i = np.clip(y0.astype(np.int64) + 1, 0, h - 1)
+    x0i = np.mod(x0.astype(np.int64), w)
+    x1i = np.mod(x0.astype(np.int64) + 1, w)
+    y0i = np.mod(y0.astype(np.int64), h)
+    y1i = np.mod(y0.astype(np.int64) + 1, h)
     top = img[y0i, x0i] * (1 - fx) + img[y0i, x1i] * fx
     bottom = img[y1i, x0i] * (1 - fx) + img[y1i, x1i] * fx
     return top * (1 - fy) + bottom * fy
 
 
 def texture_image(mesh) -> np.ndarray | None:
-    """(H, W, 3) uint8 texture of a ``trimesh.Trimesh`` with UVs, or None."""
+    """(H, W, 3) uint8 texture of a ``trimesh.Trimesh`` with UVs, or None. 16-bit, greyscale,
+    palette and alpha images are decoded to their RGB colours (:func:`rgb8_image`)."""
     visual = mesh.visual
     if getattr(visual, "kind", None) != "texture" or getattr(visual, "uv", None) is None:
         return None
@@ -63,7 +67,7 @@ def texture_image(mesh) -> np.ndarray | None:
     image = getattr(material, "image", None)
     if image is None:
         image = getattr(material, "baseColorTexture", None)
-    return None if image is None else np.asarray(image.convert("RGB"))
+    return None if image is None else rgb8_image(image)
 
 
 def vertex_colors(mesh, grey: int | None = None) -> np.ndarray | None:

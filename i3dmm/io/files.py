@@ -98,7 +98,13 @@ def write_json(path: str | os.PathLike, obj: Any) -> None:
 
 
 def read_json(path: str | os.PathLike) -> Any:
-    return json.loads(Path(path).read_text())
+    """A JSON file's content; undecodable or malformed JSON raises ``ValueError`` naming the
+    file (a missing one ``FileNotFoundError``)."""
+    text = Path(path).read_text(errors="replace")
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{os.fspath(path)!r} is not valid JSON: {exc}") from exc
 
 
 def read_landmarks(path: str | os.PathLike, key: str = "landmarks") -> np.ndarray:
@@ -161,11 +167,14 @@ def write_image(path: str | os.PathLike, image: np.ndarray) -> None:
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
-    """Read an image as (H, W, 3) uint8 RGB."""
+    """Read an image as (H, W, 3) uint8 RGB (16-bit and greyscale images by their values:
+    :func:`i3dmm.contract.meshfile.rgb8_image`)."""
     from PIL import Image
 
+    from i3dmm.contract.meshfile import rgb8_image
+
     with Image.open(path) as im:
-        return np.asarray(im.convert("RGB"))
+        return rgb8_image(im)
 
 
 def write_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:
@@ -175,8 +184,20 @@ def write_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:
 
 
 def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    with np.load(path) as data:
-        return {k: data[k] for k in data.files}
+    """The arrays of an ``.npz`` file; a truncated or corrupt file raises ``ValueError``
+    naming it (a missing one ``FileNotFoundError``)."""
+    import zipfile
+
+    try:
+        with np.load(path) as data:
+            return {k: data[k] for k in data.files}
+    except FileNotFoundError:
+        raise
+    except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:
+        raise ValueError(
+            f"{os.fspath(path)!r} cannot be read as an npz archive (truncated or corrupt): "
+            f"{type(exc).__name__}: {exc}"
+        ) from exc
 
 
 def _torch_plain(obj: Any) -> Any:
@@ -211,19 +232,28 @@ def save_torch(path: str | os.PathLike, obj: Any) -> None:
 def load_torch(path: str | os.PathLike, map_location: str = "cpu") -> Any:
     """``torch.load`` with ``weights_only=True``: plain data only (tensors, dicts, lists,
     tuples, str, numbers, None), so a crafted file cannot run code while it is read.
-    A file holding anything else raises ``ValueError`` naming it."""
+    A file holding anything else, and a truncated, empty or corrupt file, raises
+    ``ValueError`` naming it (a missing one ``FileNotFoundError``)."""
     import pickle
 
     import torch
 
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
+    except FileNotFoundError:
+        raise
     except pickle.UnpicklingError as err:
         lines = [ln.strip() for ln in str(err).splitlines() if "global" in ln.lower()]
         why = lines[0] if lines else type(err).__name__
         raise ValueError(
             f"{str(path)!r} holds more than plain tensors, dicts, lists, str and numbers; "
             f"refusing to load it ({why})"
+        ) from err
+    except (OSError, EOFError, RuntimeError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+        raise ValueError(
+            f"{str(path)!r} cannot be read as a torch file (empty, truncated or corrupt): "
+            f"{type(err).__name__}: {first}"
         ) from err
 
 

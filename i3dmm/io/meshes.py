@@ -19,6 +19,7 @@ from i3dmm.contract.meshfile import (
     ply_declared_text,
     ply_header_counts,
 )
+from i3dmm.geometry.colors import texture_image
 from i3dmm.io.files import atomic_path, read_npz, write_npz
 
 __all__ = ["write_texture", "read_texture", "load_mesh", "write_mesh"]
@@ -40,7 +41,10 @@ def load_mesh(path: str | os.PathLike, scan: str = "?", process: bool = False):
     obj_counts = check_obj_text(scan, name, data) if suffix == ".obj" else None
     declared = ply_header_counts(data) if suffix == ".ply" else {}
     try:
-        mesh, single = _load_one_mesh(scan, path, process, declared)
+        # An OBJ is read with its vertices split where a vertex has several texture
+        # coordinates (seams) and without unreferenced vertices: trimesh's order-keeping
+        # reading keeps one UV per vertex, or none at all when a vertex is unreferenced.
+        mesh, single = _load_one_mesh(scan, path, process, declared, suffix != ".obj")
     except ScanError:
         if obj_counts is not None:  # a clearer cause than trimesh's IndexError
             obj_missing_vertex(scan, name, data, obj_counts[0])
@@ -48,20 +52,31 @@ def load_mesh(path: str | os.PathLike, scan: str = "?", process: bool = False):
     check_mesh_arrays(scan, name, mesh.vertices, mesh.faces)
     if declared:
         check_ply_counts(scan, name, declared, len(mesh.vertices), len(mesh.faces), not process)
+    textures: list[str] = []
     if obj_counts is not None:
-        check_obj_faces(scan, name, obj_counts, mesh.faces, single)
-        _check_obj_texture(scan, path, data)
+        check_obj_faces(scan, name, obj_counts, mesh.faces, single, data)
+        textures = _check_obj_texture(scan, path, data)
     if suffix == ".glb":
-        _check_glb_textures(scan, path, data)
+        textures = _check_glb_textures(scan, path, data)
+    if textures and texture_image(mesh) is None:
+        raise ScanError(
+            scan,
+            f"mesh file {name!r} declares the texture {textures[0]!r} but yields no texture "
+            "colours (no texture coordinates reach its faces: 'vt' lines and 'f v/vt' "
+            "indices in an OBJ); fix the file or remove the texture to use vertex colours",
+        )
     return mesh
 
 
-def _load_one_mesh(scan: str, path: Path, process: bool, declared: dict[str, int]):
-    """trimesh's reading of ``path`` as one non-empty Trimesh, and whether it was one object."""
+def _load_one_mesh(
+    scan: str, path: Path, process: bool, declared: dict[str, int], keep_order: bool = True
+):
+    """trimesh's reading of ``path`` as one non-empty Trimesh, and whether it was one object;
+    ``keep_order``: trimesh's ``maintain_order`` (vertices as in the file)."""
     import trimesh
 
     try:
-        loaded = trimesh.load(path, process=process, maintain_order=True)
+        loaded = trimesh.load(path, process=process, maintain_order=keep_order)
     except Exception as exc:  # trimesh raises many types for broken files
         what = f"mesh file {str(path)!r} cannot be read{ply_declared_text(declared)}"
         raise ScanError(scan, f"{what}: {exc}") from exc
@@ -83,9 +98,10 @@ def _read_head(path: Path, size: int = 1 << 16) -> bytes:
         return f.read(size)
 
 
-def _check_obj_texture(scan: str, path: Path, data: bytes) -> None:
+def _check_obj_texture(scan: str, path: Path, data: bytes) -> list[str]:
     """An OBJ that names a texture must have it on disk, decodable (trimesh silently drops a
-    missing or broken one and every vertex turns grey)."""
+    missing or broken one and every vertex turns grey). Returns the texture files named."""
+    found = []
     for line in data.decode(errors="replace").splitlines():
         if line.startswith("mtllib"):
             mtl = path.parent / line.split(maxsplit=1)[1].strip()
@@ -97,18 +113,25 @@ def _check_obj_texture(scan: str, path: Path, data: bytes) -> None:
                     if not tex.exists():
                         raise ScanError(scan, f"texture image {str(tex)!r} does not exist")
                     check_texture_image(scan, str(tex), tex.read_bytes())
+                    found.append(str(tex))
+    return found
 
 
-def _check_glb_textures(scan: str, path: Path, data: bytes) -> None:
-    """Every image of a GLB (embedded in its binary chunk or a file beside it) decodes."""
+def _check_glb_textures(scan: str, path: Path, data: bytes) -> list[str]:
+    """Every image of a GLB (embedded in its binary chunk or a file beside it) decodes.
+    Returns the images' names."""
+    found = []
     for label, embedded, uri in glb_images(data):
         if embedded is not None:
             check_texture_image(scan, f"{path}#{label}", embedded)
+            found.append(f"{path}#{label}")
         elif uri is not None:
             tex = path.parent / uri
             if not tex.exists():
                 raise ScanError(scan, f"texture image {str(tex)!r} does not exist")
             check_texture_image(scan, str(tex), tex.read_bytes())
+            found.append(str(tex))
+    return found
 
 
 def write_mesh(path: str | os.PathLike, mesh) -> None:

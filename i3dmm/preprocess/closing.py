@@ -2,8 +2,9 @@
 
 After alignment the head's longitudinal axis is y. First the mesh is repaired
 (:mod:`i3dmm.preprocess.repair`: duplicates, degenerate faces, floaters, non-manifold edges and
-vertices, winding). The neck opening (the longest boundary loop, and other long loops at the
-bottom: :func:`neck_loops`) is closed as in the paper: its boundary vertices are extruded
+vertices, winding). The neck opening (the longest boundary loop below the chin in the head's
+frame, and other long loops at the bottom: :func:`neck_loops`; an opening on the crown is a hole
+however long) is closed as in the paper: its boundary vertices are extruded
 straight down to the smallest y of the head (a wall) and the bottom is covered by a flat patch
 (ear-clipped polygon). Other holes up to ``max_hole_mm`` of perimeter are filled by pymeshlab;
 a larger one is an error. New faces take their colours from the boundary (no new vertex but
@@ -20,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from i3dmm.contract import ScanError
+from i3dmm.preprocess.openings import check_hole_sizes, neck_loops
 
 
 @dataclass(frozen=True)
@@ -217,23 +219,15 @@ def _cap(v: np.ndarray, c: np.ndarray, lp: np.ndarray, y0: float, n: int):
     return np.concatenate(new_v), np.concatenate(new_c), np.concatenate(new_f)
 
 
-def neck_loops(v: np.ndarray, loops: list[np.ndarray], cfg: CloseConfig) -> list[bool]:
-    """Which boundary loops are neck openings: the longest loop, and every loop longer than
-    ``cfg.max_hole_mm`` that reaches within ``cfg.neck_band_mm`` of the lowest vertex (a
-    crop through a collar or a hair strand leaves several openings at the bottom)."""
-    lengths = [np.linalg.norm(v[lp] - v[np.roll(lp, -1)], axis=1).sum() for lp in loops]
-    low = v[:, 1].min()
-    longest = int(np.argmax(lengths)) if loops else -1
-    return [
-        i == longest or (lengths[i] > cfg.max_hole_mm and v[lp, 1].min() <= low + cfg.neck_band_mm)
-        for i, lp in enumerate(loops)
-    ]
-
-
 def close_loops(
-    scan: str, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, cfg: CloseConfig
+    scan: str,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    colors: np.ndarray,
+    cfg: CloseConfig,
+    chin_y: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, list[float]]:
-    """Close all boundary loops of an aligned head (y up, mm).
+    """Close all boundary loops of an aligned head (y up, mm; ``chin_y`` the chin's height).
 
     Neck openings (:func:`neck_loops`) are extruded to ``min(y) - cfg.patch_drop_mm`` and
     capped with a flat patch (the paper's closing); the other holes are filled by
@@ -252,7 +246,9 @@ def close_loops(
         raise ScanError(scan, f"cannot close holes: {exc}") from exc
     if not loops:
         return v, f, c, 0, []
-    is_neck = neck_loops(v, loops, cfg)
+    is_neck = neck_loops(v, loops, cfg, chin_y)
+    holes = [lp for lp, neck in zip(loops, is_neck, strict=True) if not neck]
+    check_hole_sizes(scan, v, holes, cfg, chin_y)
     y0 = v[:, 1].min() - cfg.patch_drop_mm
     new_v, new_f, new_c = [v], [f], [c]
     n = len(v)
@@ -263,7 +259,6 @@ def close_loops(
         new_f.append(cf)
         n += len(cv)
     v, f, c = np.concatenate(new_v), np.concatenate(new_f), np.concatenate(new_c)
-    holes = [lp for lp, neck in zip(loops, is_neck, strict=True) if not neck]
     v, f, c, perims = fill_holes(scan, v, f, c, holes, cfg.max_hole_mm)
     return v, f, c, int(sum(is_neck)), perims
 
@@ -338,11 +333,13 @@ def close_head_report(
     raw_to_canonical: np.ndarray,
     mm_per_unit: float,
     cfg: CloseConfig,
+    chin: np.ndarray | None = None,
 ):
     """Cropped raw head -> watertight head in the model frame, with what the repair did.
 
     vertices (V, 3) raw mesh coordinates, faces (F, 3), colors (V, 3) uint8,
-    raw_to_canonical (4, 4) raw mesh coordinates -> canonical mm. Order: repair
+    raw_to_canonical (4, 4) raw mesh coordinates -> canonical mm, ``chin`` (3,) the chin
+    landmark in raw mesh coordinates (the neck opening is the one below it). Order: repair
     (:func:`i3dmm.preprocess.repair.clean_mesh`), neck caps and small holes
     (:func:`close_loops`), winding (:func:`repair`), checks, scaling (:func:`normalise`).
     Returns the closed ``trimesh.Trimesh`` (model units, vertex colours), the (4, 4) raw ->
@@ -356,7 +353,8 @@ def close_head_report(
         raise ValueError(f"raw_to_canonical must be (4, 4), got {M.shape}")
     v = apply(M, vertices)
     v, f, c, rep = clean_mesh(scan, v, faces, colors, cfg.merge_tol_mm, cfg.min_piece_fraction)
-    v, f, c, rep.neck_openings, rep.holes_closed = close_loops(scan, v, f, c, cfg)
+    chin_y = None if chin is None else float(apply(M, np.asarray(chin, float)[None])[0, 1])
+    v, f, c, rep.neck_openings, rep.holes_closed = close_loops(scan, v, f, c, cfg, chin_y)
     mesh = repair(v, f, c)
     check_closed(scan, mesh)
     mesh.vertices = normalise(scan, mesh.vertices, mm_per_unit)

@@ -170,18 +170,57 @@ def face_handedness(face: np.ndarray, toward_viewer: np.ndarray | None = None, m
 def check_handedness(scan: str, face: np.ndarray, toward_viewer: np.ndarray | None = None):
     """Raise :class:`ScanError` if the face landmarks' left/right order looks mirrored
     (:func:`face_handedness`)."""
+    if toward_viewer is not None:
+        check_camera_faces(scan, face, toward_viewer)
     signs = face_handedness(face, toward_viewer)
     if signs is None:
         return
     flipped = [part for part, s in zip(("eye", "mouth"), signs, strict=True) if s < 0]
     if flipped:
+        back = (
+            "; or the camera sees the back of the head: 2D landmarks lifted along its rays "
+            f"land there (their nose tip stands {nose_relief(face)[0]:.0f} mm out of the "
+            "corners' plane)"
+            if toward_viewer is not None
+            else ""
+        )
         raise ScanError(
             scan,
             f"face landmark order looks mirrored ({' and '.join(flipped)} corners: the "
             "subject's left and right swapped): the order is right eye outer, right eye "
             "inner, left eye inner, left eye outer, nose tip, mouth right, mouth left, chin, "
-            "left/right of the subject (or the mesh is a mirror image)",
+            f"left/right of the subject (or the mesh is a mirror image{back})",
         )
+
+
+def nose_relief(face: np.ndarray) -> tuple[float, np.ndarray]:
+    """How far (mm) the nose tip of (8, 3) face landmarks stands out of the plane of the eye
+    and mouth corners, and that plane's unit normal (3,) on the nose's side."""
+    face = np.asarray(face, dtype=np.float64)
+    corners = face[[*EYE_CORNERS, *MOUTH_CORNERS]]
+    centre = corners.mean(axis=0)
+    normal = np.linalg.svd(corners - centre)[2][2]
+    nose = float((face[NOSE_TIP] - centre) @ normal)
+    return abs(nose), normal * (np.sign(nose) or 1.0)
+
+
+def check_camera_faces(
+    scan: str, face: np.ndarray, toward_viewer: np.ndarray, min_nose: float = 2.0
+) -> None:
+    """Raise :class:`ScanError` when the camera that saw the face (``toward_viewer`` (3,), face
+    -> camera centre) sits behind it: the nose tip of ``face`` (8, 3) mm points away from the
+    camera. Such a camera makes every left/right order look mirrored, so it is told first."""
+    relief, forward = nose_relief(face)
+    toward = np.asarray(toward_viewer, dtype=np.float64)
+    if relief < min_nose or float(forward @ toward) >= 0:
+        return
+    angle = np.degrees(np.arccos(np.clip(forward @ toward / np.linalg.norm(toward), -1, 1)))
+    raise ScanError(
+        scan,
+        f"the camera faces away from the face: it sits behind the face landmarks ({angle:.0f} "
+        "deg from the direction the nose points), so it sees the back of the head; check "
+        "camera.R and camera.t (OpenCV convention: x_cam = R x + t, the camera looks along +z)",
+    )
 
 
 def check_mesh_size(scan: str, vertices: np.ndarray, mm_per_unit: float, cfg: LandmarkConfig):

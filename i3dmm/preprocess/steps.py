@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from i3dmm import io
-from i3dmm.contract import ALL_LANDMARKS, UNITS_TO_MM, ScanError, nan_points
+from i3dmm.contract import ALL_LANDMARKS, CHIN, UNITS_TO_MM, ScanError, nan_points
 from i3dmm.geometry.colors import (
     GREY,
     face_tex_coords,
@@ -334,10 +334,17 @@ def run_close(
     mesh = io.load_mesh(cropped_path, scan)
     rec = io.read_json(align_path)
     colors = vertex_colors(mesh, grey=GREY)
-    closed, M, rep = close_head_report(
-        scan, mesh.vertices, mesh.faces, colors, np.asarray(rec["matrix"]), rec["mm_per_unit"], cfg
-    )
     lm, unit_mm = read_lifted(scan, lifted_path)
+    closed, M, rep = close_head_report(
+        scan,
+        mesh.vertices,
+        mesh.faces,
+        colors,
+        np.asarray(rec["matrix"]),
+        rec["mm_per_unit"],
+        cfg,
+        chin=lm[CHIN] / unit_mm,
+    )
     io.write_mesh(out_head, closed)
     if out_texture is not None:
         tex = io.read_texture(cropped_texture)

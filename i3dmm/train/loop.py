@@ -178,7 +178,7 @@ def resume_or_pretrain(run: TrainRun, resume_path: Path, progress: bool) -> None
     if resume_path.exists():
         try:
             ckpt = io.load_torch(resume_path, str(device))
-        except ValueError as err:  # not plain data: never unpickled, overwritten below
+        except ValueError as err:  # unreadable or not plain data: never used, overwritten below
             log.warning("ignoring the resume checkpoint: %s", err)
     if ckpt is not None and resumable(ckpt, run.config, run.index, run.cfg):
         restore_(run.module, run.optimizer, ckpt)

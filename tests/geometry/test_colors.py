@@ -37,6 +37,18 @@ def test_textured_quad_gives_the_exact_texels_at_their_centres():
     np.testing.assert_allclose(per_corner, expected, atol=1e-6)
 
 
+def test_texture_coordinates_outside_the_unit_square_wrap():
+    rng = np.random.default_rng(3)
+    tex = rng.integers(0, 256, (5, 7, 3), dtype=np.uint8)
+    uv = rng.random((50, 2))
+    inside = bilinear_sample(tex, uv)
+    for shift in ([1.0, 0.0], [-2.0, 3.0], [0.0, -1.0]):
+        np.testing.assert_allclose(bilinear_sample(tex, uv + shift), inside, atol=1e-5)
+    # halfway between the last and the first column: the two border texels' mean
+    edge = bilinear_sample(tex, np.array([[1.0, 1.0 - 0.5 / 5]]))
+    np.testing.assert_allclose(edge[0], (tex[0, -1] / 255.0 + tex[0, 0] / 255.0) / 2, atol=1e-6)
+
+
 def test_faces_without_texture_take_the_vertex_colours():
     ftc = QUAD[QUAD_FACES][..., :2].copy()
     ftc[1] = np.nan  # the second triangle is a patch

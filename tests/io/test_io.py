@@ -239,3 +239,21 @@ def test_read_sheet_reports_missing_files_per_scan(tmp_path):
     assert sheet.loc["a", "missing"] == ""
     assert sheet.loc["b", "missing"].startswith("mesh file '")
     assert "b/m.ply" in sheet.loc["b", "missing"] and "does not exist" in sheet.loc["b", "missing"]
+
+
+@pytest.mark.parametrize("content", [b"", b"PK\x03\x04 not a zip"], ids=["empty", "corrupt"])
+def test_load_errors_name_the_file(tmp_path, content):
+    from i3dmm.model.checkpoint import load_checkpoint
+
+    for name in ("model.pt", "latents.pt"):
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(ValueError, match=f"{name}.*cannot be read"):
+            io.load_torch(tmp_path / name)
+    with pytest.raises(ValueError, match="model.pt.*cannot be read"):
+        load_checkpoint(tmp_path / "model.pt")
+    (tmp_path / "s.npz").write_bytes(content)
+    with pytest.raises(ValueError, match=r"s\.npz.*cannot be read"):
+        io.read_npz(tmp_path / "s.npz")
+    (tmp_path / "r.json").write_bytes(content + b"{")
+    with pytest.raises(ValueError, match=r"r\.json.*not valid JSON"):
+        io.read_json(tmp_path / "r.json")

@@ -144,3 +144,35 @@ def test_test_heads_20_percent_larger_than_every_training_head_fit_the_cube(conf
         assert np.abs(normalise("t", head * 1.2, mpu)).max() <= 1.0
         with pytest.raises(ScanError, match="'t'.*unit cube.*cube_margin"):
             normalise("t", head * 1.3, mpu)
+
+
+def crown_open_cup():
+    """A surface of revolution open at both ends (y in [-100, 100]), radius 40 mm at the
+    bottom (the neck: 251 mm around) and 90 mm at the top (a crown the scanner did not see:
+    565 mm around, the longest opening)."""
+    v, f = revolution(lambda y: 65.0 + 0.25 * y, np.linspace(100.0, -100.0, 41), 48, False)
+    return v, f, np.full((len(v), 3), 100, np.uint8)
+
+
+def test_the_neck_is_the_opening_below_the_chin_not_the_longest():
+    from i3dmm.preprocess.closing import close_loops
+
+    v, f, c = crown_open_cup()
+    cfg = CloseConfig(max_hole_mm=600.0)
+    cv, cf, cc, necks, holes = close_loops("cup", v, f, c, cfg, chin_y=0.0)
+    assert necks == 1 and len(holes) == 1 and holes[0] > 500  # the crown filled as a hole
+    mesh = repair(cv, cf, cc)
+    assert mesh.is_watertight and mesh.volume > 0
+    assert mesh.vertices[:, 1].max() <= 100.0 + 1e-9  # no wall extruded from the crown
+    assert np.isclose(mesh.vertices[:, 1].min(), -100.5)  # the neck's wall and patch
+    frustum = np.pi * 200.0 / 3 * (40.0**2 + 40.0 * 90.0 + 90.0**2)
+    assert mesh.volume == pytest.approx(frustum, rel=0.02)
+
+
+def test_a_crown_opening_too_large_to_fill_names_the_scan_and_the_place():
+    from i3dmm.preprocess.closing import close_loops
+
+    v, f, c = crown_open_cup()
+    with pytest.raises(ScanError, match=r"'cup'.*hole of 5\d\d mm perimeter.*\+100 mm above the "
+                       r"chin.*not the neck.*max_hole_mm = 250"):  # fmt: skip
+        close_loops("cup", v, f, c, CloseConfig(), chin_y=0.0)

@@ -258,3 +258,19 @@ def test_mirrored_face_landmarks_are_refused(tmp_path):
     lift_landmarks("ok2", sphere.vertices, sphere.faces, raw(px, None, cam), cfg)
     with pytest.raises(ScanError, match="scan 'mir2': face landmark order looks mirrored"):
         lift_landmarks("mir2", sphere.vertices, sphere.faces, raw(px[MIRRORED], None, cam), cfg)
+
+
+def test_a_camera_behind_the_head_is_told_as_such_not_as_a_mirrored_order():
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=100.0)
+    pts = face_points_on(sphere)
+    behind = look_at_camera(
+        np.array([0.0, 0.0, -600.0]), np.zeros(3), np.array([0.0, 1.0, 0.0]), 30.0, 400, 400
+    )
+    cfg = LandmarkConfig()
+    with pytest.raises(ScanError, match="scan 'back': the camera faces away from the face") as e:
+        lift_landmarks("back", sphere.vertices, sphere.faces, raw(None, pts, behind), cfg)
+    assert "mirrored" not in str(e.value)
+    # 2D landmarks lifted along a rear camera's rays land on the back of the head
+    px = behind.project(pts * [1.0, 1.0, -1.0])
+    with pytest.raises(ScanError, match="mirrored.*the camera sees the back of the head"):
+        lift_landmarks("back2", sphere.vertices, sphere.faces, raw(px, None, behind), cfg)

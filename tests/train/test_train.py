@@ -1,5 +1,6 @@
 """Training on analytic data: spheres of different radii as subjects (i3dmm.train.loop)."""
 
+import logging
 import os
 import subprocess
 import sys
@@ -494,3 +495,15 @@ def test_a_crafted_resume_file_is_not_unpickled_and_training_starts_afresh(spher
     res = run_training(TINY, _cfg(epochs=1), sheet, paths, tmp / "c", tmp / "c/r.pt", "cpu", False)
     assert res.resumed_from is None and len(res.history) == 1
     assert not marker.exists() and (tmp / "c/model.pt").exists()
+
+
+@pytest.mark.parametrize("content", [b"", b"PK\x03\x04 cut short"], ids=["empty", "truncated"])
+def test_a_corrupt_resume_file_is_ignored_with_a_warning_naming_it(spheres, content, caplog):
+    sheet, paths, tmp = spheres
+    out = tmp / f"corrupt_{len(content)}"
+    out.mkdir()
+    (out / "r.pt").write_bytes(content)
+    with caplog.at_level(logging.WARNING):
+        res = run_training(TINY, _cfg(epochs=1), sheet, paths, out, out / "r.pt", "cpu", False)
+    assert res.resumed_from is None and len(res.history) == 1
+    assert any(str(out / "r.pt") in r.getMessage() for r in caplog.records)

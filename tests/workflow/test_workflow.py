@@ -35,6 +35,17 @@ def test_bad_config_is_rejected(tmp_path):
     assert out.returncode != 0 and "scans" in out.stdout + out.stderr
 
 
+def test_ablation_variants_and_yaml_number_strings_are_checked_at_parse_time(tmp_path):
+    copy_project(tmp_path)
+    overlay = tmp_path / "config" / "overlay.yaml"
+    overlay.write_text("train: {lr_net: 1e-4}\nablations: {sequential: {train: {shedule: x}}}\n")
+    out = snakemake(tmp_path, "-n", "synth", "--configfile", str(overlay), check=False)
+    text = out.stdout + out.stderr
+    assert out.returncode != 0 and "ablations.sequential.train.shedule" in text
+    overlay.write_text("train: {lr_net: 1e-4}\n")  # YAML 1.1 reads 1e-4 as a string
+    assert planned_jobs(tmp_path, "synth", "--configfile", str(overlay)) == {"synth": 1}
+
+
 @pytest.mark.slow
 def test_tiny_end_to_end_run_then_nothing_to_do(tmp_path):
     copy_project(tmp_path)

@@ -42,10 +42,30 @@ def validated_stage_configs():
         "evaluate": EvaluateConfig,
         "apps": AppsConfig,
     }
-    return {
+    checked = {
         name: from_mapping(cls, stage_config(name), prefix=f"{name}.")
         for name, cls in classes.items()
     }
+    check_ablation_configs(classes)
+    return checked
+
+
+def check_ablation_configs(classes):
+    """Every ablation variant's sections merged into the config and checked like the stage
+    sections, at parse time (not only when the variant's jobs run)."""
+    from i3dmm.config import from_mapping
+    from i3dmm.evaluate.ablation import variant_section
+
+    variants = config.get("ablations") or {}
+    for variant, override in variants.items():
+        for section in override or {}:
+            if section not in classes:
+                raise ValueError(
+                    f"ablations.{variant}: unknown config section {section!r}, "
+                    f"expected one of {sorted(classes)}"
+                )
+            merged = variant_section(config, variants, variant, section)
+            from_mapping(classes[section], merged, prefix=f"ablations.{variant}.{section}.")
 
 
 STAGE_CONFIGS = validated_stage_configs()

@@ -1,0 +1,90 @@
+"""Textured meshes read as their formats define them: unreferenced vertices keep the UVs,
+per-corner texture coordinates at seams, 16-bit and greyscale images, and a declared texture
+that gives no colours refused."""
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from i3dmm import io
+from i3dmm.contract import ScanError
+from i3dmm.geometry.colors import face_tex_coords, texture_image, vertex_colors
+
+#: A unit quad in two triangles; its texture is 2 x 2 texels (red, green / blue, white).
+QUAD_V = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
+TEXELS = np.array([[[255, 0, 0], [0, 255, 0]], [[0, 0, 255], [255, 255, 255]]], np.uint8)
+
+
+def write_obj(root, body: str, image: np.ndarray | None = TEXELS):
+    """An OBJ ``body`` with a material whose map_Kd is ``image`` (PNG: uint16 greys are
+    written as a 16-bit greyscale PNG)."""
+    if image is not None:
+        Image.fromarray(image).save(root / "tex.png")
+        (root / "m.mtl").write_text("newmtl m\nmap_Kd tex.png\n")
+        body = "mtllib m.mtl\nusemtl m\n" + body
+    (root / "m.obj").write_text(body)
+    return root / "m.obj"
+
+
+def test_an_unreferenced_vertex_keeps_the_texture(tmp_path):
+    # vertex 3 (1-based) is used by no face: trimesh's order-keeping reading drops every UV
+    body = (
+        "v 0 0 0\nv 1 0 0\nv 9 9 9\nv 1 1 0\nv 0 1 0\n"
+        "vt 0.25 0.75\nvt 0.75 0.75\nvt 0.75 0.25\nvt 0.25 0.25\n"
+        "f 1/1 2/2 4/3\nf 1/1 4/3 5/4\n"
+    )
+    mesh = io.load_mesh(write_obj(tmp_path, body), scan="s")
+    assert texture_image(mesh) is not None
+    colours = vertex_colors(mesh)
+    by_position = {
+        tuple(p): tuple(c) for p, c in zip(mesh.vertices.tolist(), colours.tolist(), strict=True)
+    }
+    assert by_position[(0.0, 0.0, 0.0)] == (255, 0, 0)  # texel at u 0.25, v 0.75: top left
+    assert by_position[(1.0, 1.0, 0.0)] == (255, 255, 255)
+
+
+def test_seams_keep_one_texture_coordinate_per_face_corner(tmp_path):
+    # the shared edge (vertices 1 and 3) has other UVs in each triangle: a seam
+    body = (
+        QUAD_V + "vt 0.25 0.75\nvt 0.75 0.75\nvt 0.75 0.25\nvt 0.0 0.0\nvt 0.1 0.0\nvt 0.2 0.1\n"
+        "f 1/1 2/2 3/3\nf 1/4 3/5 4/6\n"
+    )
+    mesh = io.load_mesh(write_obj(tmp_path, body), scan="s")
+    corners = face_tex_coords(mesh)
+    by_face = {
+        tuple(np.round(mesh.vertices[f].sum(axis=0), 6)): c
+        for f, c in zip(mesh.faces, corners, strict=True)
+    }
+    np.testing.assert_allclose(by_face[(2.0, 1.0, 0.0)], [[0.25, 0.75], [0.75, 0.75], [0.75, 0.25]])
+    np.testing.assert_allclose(by_face[(1.0, 2.0, 0.0)], [[0.0, 0.0], [0.1, 0.0], [0.2, 0.1]])
+
+
+@pytest.mark.parametrize("mode", ["I;16", "L"])
+def test_16_bit_and_greyscale_textures_decode_to_their_grey(tmp_path, mode):
+    levels = np.array([[10, 60], [120, 240]])  # 8-bit greys
+    image = (levels * 257).astype(np.uint16) if mode == "I;16" else levels.astype(np.uint8)
+    body = QUAD_V + "vt 0.25 0.75\nvt 0.75 0.75\nvt 0.75 0.25\nvt 0.25 0.25\n"
+    body += "f 1/1 2/2 3/3\nf 1/1 3/3 4/4\n"
+    mesh = io.load_mesh(write_obj(tmp_path, body, image), scan="s")
+    np.testing.assert_array_equal(texture_image(mesh)[..., 0], levels)
+    np.testing.assert_array_equal(vertex_colors(mesh)[:, 0], [10, 60, 240, 120])
+    np.testing.assert_array_equal(io.read_image(tmp_path / "tex.png")[..., 1], levels)
+
+
+def test_a_declared_texture_without_texture_coordinates_is_refused(tmp_path):
+    path = write_obj(tmp_path, QUAD_V + "f 1 2 3\nf 1 3 4\n")
+    with pytest.raises(ScanError, match=r"scan 's'.*declares the texture .*tex\.png.*no texture"):
+        io.load_mesh(path, scan="s")
+
+
+def test_a_truncated_textured_obj_with_seams_is_still_refused(tmp_path):
+    # 40 vertices, every face with its own UVs (all seams), faces for 8 of them only
+    v = "".join(f"v {i} {i % 3} {i % 5}\n" for i in range(40))
+    vt = "".join(f"vt {k / 30:.3f} {k / 31:.3f}\n" for k in range(30))
+    f = "".join(
+        f"f {a}/{3 * k + 1} {a + 1}/{3 * k + 2} {a + 2}/{3 * k + 3}\n"
+        for k, a in enumerate([1, 3, 5, 6, 2, 4])
+    )
+    path = write_obj(tmp_path, v + vt + f)
+    with pytest.raises(ScanError, match="belong to no face"):
+        io.load_mesh(path, scan="s")
