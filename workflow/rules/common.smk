@@ -65,7 +65,9 @@ def check_ablation_configs(classes):
                     f"expected one of {sorted(classes)}"
                 )
             merged = variant_section(config, variants, variant, section)
-            from_mapping(classes[section], merged, prefix=f"ablations.{variant}.{section}.")
+            from_mapping(
+                classes[section], merged, prefix=f"ablations.{variant}.{section}."
+            )
 
 
 STAGE_CONFIGS = validated_stage_configs()
