@@ -157,9 +157,10 @@ def _note(df: pd.DataFrame, fscore_mm=FSCORE_MM) -> str:
     )
 
 
-def markdown(df: pd.DataFrame, fscore_mm=FSCORE_MM) -> str:
+def markdown(df: pd.DataFrame, fscore_mm=FSCORE_MM, failed: Iterable[Mapping] = ()) -> str:
     """The table of per-method means (paper Table 1 layout) and per-scan full-head Chamfer;
-    ``fscore_mm`` the three F-score thresholds (mm) for the labels."""
+    ``fscore_mm`` the three F-score thresholds (mm) for the labels; the ``failed`` scans left
+    out listed below (:func:`failed_markdown`)."""
     table, scans = _grids(df, fscore_mm)
 
     def md(rows, n_header):
@@ -169,11 +170,12 @@ def markdown(df: pd.DataFrame, fscore_mm=FSCORE_MM) -> str:
 
     note = _note(df, fscore_mm)
     lines = md(table, 2) + ["", note, "", "Full-head Chamfer (mm) per test scan:", ""]
-    return "\n".join(lines + md(scans, 1)) + "\n"
+    return "\n".join(lines + md(scans, 1)) + "\n" + failed_markdown(failed)
 
 
-def html(df: pd.DataFrame, fscore_mm=FSCORE_MM) -> str:
-    """The same two tables as :func:`markdown` as a standalone HTML page (for the report)."""
+def html(df: pd.DataFrame, fscore_mm=FSCORE_MM, failed: Iterable[Mapping] = ()) -> str:
+    """The same two tables as :func:`markdown` as a standalone HTML page (for the report),
+    with the ``failed`` scans left out listed below (:func:`failed_html`)."""
     import html as h
 
     table, scans = _grids(df, fscore_mm)
@@ -211,8 +213,42 @@ def html(df: pd.DataFrame, fscore_mm=FSCORE_MM) -> str:
         f"<!DOCTYPE html><html><head><meta charset='utf-8'>{style}</head><body>"
         f"<h3>Reconstruction (Table 1 layout)</h3>{rows_html(table, 2)}"
         f"<p>{h.escape(_note(df, fscore_mm))}</p>"
-        f"<h3>Full-head Chamfer (mm) per test scan</h3>{rows_html(scans, 1)}</body></html>\n"
+        f"<h3>Full-head Chamfer (mm) per test scan</h3>{rows_html(scans, 1)}"
+        f"{failed_html(failed)}</body></html>\n"
     )
+
+
+def failed_markdown(failed: Iterable[Mapping[str, str]]) -> str:
+    """The scans left out of the tables, one line each (scan, split, step, error), as a
+    markdown section; '' when none failed."""
+    failed = list(failed)
+    if not failed:
+        return ""
+    lines = ["", f"Left out ({len(failed)} scans failed):", "", "| scan | split | step | error |"]
+    lines.append("|---|---|---|---|")
+    for f in failed:
+        error = str(f["error"]).replace("|", "\\|").replace("\n", " ")
+        lines.append(f"| {f['scan']} | {f.get('split', '')} | {f['step']} | {error} |")
+    return "\n".join(lines) + "\n"
+
+
+def failed_html(failed: Iterable[Mapping[str, str]]) -> str:
+    """:func:`failed_markdown` as an HTML section ('' when none failed)."""
+    import html as h
+
+    failed = list(failed)
+    if not failed:
+        return ""
+    rows = "".join(
+        "<tr>" + "".join(f"<td>{h.escape(str(f.get(k, '')))}</td>" for k in FAILED_KEYS) + "</tr>"
+        for f in failed
+    )
+    head = "".join(f"<th>{k}</th>" for k in FAILED_KEYS)
+    return f"<h3>Left out ({len(failed)} scans failed)</h3><table><tr>{head}</tr>{rows}</table>"
+
+
+#: The columns of the failed scans' list beside the tables.
+FAILED_KEYS = ("scan", "split", "step", "error")
 
 
 def fit_beats(df: pd.DataFrame, others: Iterable[str] = ("mean", "nearest")) -> pd.Series:

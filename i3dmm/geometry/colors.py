@@ -20,15 +20,23 @@ from i3dmm.geometry.surface import interpolate_on_faces
 GREY = 180
 
 
+def wrap_uv(uv: np.ndarray) -> np.ndarray:
+    """Texture coordinates (N, 2) outside [0, 1] moved into it by whole periods: the texture
+    repeats, as OBJ/MTL (``-clamp off``, the default) and glTF (``REPEAT``, the default
+    sampler) define it; coordinates in [0, 1] (1 included) stay."""
+    uv = np.asarray(uv, dtype=np.float64)
+    outside = (uv < 0.0) | (uv > 1.0)
+    return np.where(outside, uv - np.floor(uv), uv)
+
+
 def bilinear_sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear texture look-up with wrapping, as OBJ/MTL (``-clamp off``, the default) and
-    glTF (``REPEAT``, the default sampler) define it.
+    """Bilinear texture look-up.
 
     Args:
         image: (H, W, C) uint8 or float texture; row 0 is the top of the image.
-        uv: (N, 2) texture coordinates, OBJ convention (u right, v up); the texture repeats
-            outside [0, 1] (u and u + 1 give the same colour), and the bilinear neighbours of
-            a border texel are those across the opposite border.
+        uv: (N, 2) texture coordinates, OBJ convention (u right, v up); outside [0, 1] the
+            texture repeats (:func:`wrap_uv`); inside, the look-up stops at the image's border
+            (ours: the opposite border does not bleed in at u or v = 0 or 1).
 
     Returns:
         (N, C) float32, uint8 images scaled to [0, 1].
@@ -39,19 +47,20 @@ def bilinear_sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
         raise ValueError(f"image must have shape (H, W, C), got {image.shape}")
     if uv.ndim != 2 or uv.shape[1] != 2:
         raise ValueError(f"uv must have shape (N, 2), got {uv.shape}")
+    uv = wrap_uv(uv)
     h, w = image.shape[:2]
     img = image.astype(np.float32) / 255.0 if image.dtype == np.uint8 else image.astype(np.float32)
     # Pixel centres sit at (i + 0.5) / W; texel coordinates relative to them.
-    x = np.mod(uv[:, 0], 1.0) * w - 0.5
-    y = np.mod(1.0 - uv[:, 1], 1.0) * h - 0.5
+    x = uv[:, 0] * w - 0.5
+    y = (1.0 - uv[:, 1]) * h - 0.5
     x0 = np.floor(x)
     y0 = np.floor(y)
     fx = (x - x0)[:, None].astype(np.float32)
     fy = (y - y0)[:, None].astype(np.float32)
-    x0i = np.mod(x0.astype(np.int64), w)
-    x1i = np.mod(x0.astype(np.int64) + 1, w)
-    y0i = np.mod(y0.astype(np.int64), h)
-    y1i = np.mod(y0.astype(np.int64) + 1, h)
+    x0i = np.clip(x0.astype(np.int64), 0, w - 1)
+    x1i = np.clip(x0.astype(np.int64) + 1, 0, w - 1)
+    y0i = np.clip(y0.astype(np.int64), 0, h - 1)
+    y1i = np.clip(y0.astype(np.int64) + 1, 0, h - 1)
     top = img[y0i, x0i] * (1 - fx) + img[y0i, x1i] * fx
     bottom = img[y1i, x0i] * (1 - fx) + img[y1i, x1i] * fx
     return top * (1 - fy) + bottom * fy

@@ -346,7 +346,7 @@ def close_head_report(
     model matrix and the :class:`i3dmm.preprocess.repair.RepairReport`.
     """
     from i3dmm.geometry.transforms import apply
-    from i3dmm.preprocess.repair import clean_mesh
+    from i3dmm.preprocess.repair import clean_mesh, report_self_intersections
 
     M = np.asarray(raw_to_canonical, dtype=np.float64)
     if M.shape != (4, 4):
@@ -357,6 +357,7 @@ def close_head_report(
     v, f, c, rep.neck_openings, rep.holes_closed = close_loops(scan, v, f, c, cfg, chin_y)
     mesh = repair(v, f, c)
     check_closed(scan, mesh)
+    rep.self_intersecting_faces = report_self_intersections(scan, mesh.vertices, mesh.faces)
     mesh.vertices = normalise(scan, mesh.vertices, mm_per_unit)
     S = np.diag([1.0 / mm_per_unit] * 3 + [1.0])
     return mesh, S @ M, rep

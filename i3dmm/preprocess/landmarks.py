@@ -44,6 +44,9 @@ class LandmarkConfig:
     collinear_tol: float = 0.05
     #: Image upsampling steps of dlib's face detector (detect mode only).
     detector_upsample: int = 1
+    #: Ear landmarks farther than this (mm) from the mesh surface are refused (ours: a point
+    #: picked on the scan lies on it; ears given in cm for a mesh in mm lie 10-30 mm off).
+    max_ear_offset_mm: float = 5.0
 
     def check(self) -> None:
         for name in ("eye_span_mm", "mesh_size_mm"):
@@ -54,6 +57,8 @@ class LandmarkConfig:
             raise ValueError("landmarks.collinear_tol must be in (0, 1)")
         if self.detector_upsample < 0:
             raise ValueError("landmarks.detector_upsample must be >= 0")
+        if not self.max_ear_offset_mm > 0:
+            raise ValueError("landmarks.max_ear_offset_mm must be > 0")
 
 
 def cast_rays(
@@ -223,6 +228,36 @@ def check_camera_faces(
     )
 
 
+def check_ears_on_surface(
+    scan: str,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    ears: np.ndarray,
+    mm_per_unit: float,
+    cfg: LandmarkConfig,
+) -> None:
+    """Raise :class:`ScanError` naming the ear landmark farthest from the mesh surface when it
+    lies more than ``cfg.max_ear_offset_mm`` off it. vertices (V, 3), faces (F, 3), ears (8, 3)
+    in mesh units (NaN rows: covered ears)."""
+    from i3dmm.geometry.surface import query_surface
+
+    seen = np.flatnonzero(np.isfinite(ears).all(axis=1))
+    if len(seen) == 0 or len(faces) == 0:
+        return
+    q = query_surface(vertices, faces, ears[seen], sign_rays=1)
+    off = np.abs(q.sdf) * mm_per_unit
+    worst = int(np.argmax(off))
+    if off[worst] > cfg.max_ear_offset_mm:
+        name = ALL_LANDMARKS[8 + int(seen[worst])]
+        n_off = int((off > cfg.max_ear_offset_mm).sum())
+        raise ScanError(
+            scan,
+            f"ear landmark {name} lies {off[worst]:.1f} mm from the mesh surface (more than "
+            f"landmarks.max_ear_offset_mm = {cfg.max_ear_offset_mm:g}; {n_off} of {len(seen)} "
+            "ear points off it): ears_3d must be points on the mesh, in its 'units'",
+        )
+
+
 def check_mesh_size(scan: str, vertices: np.ndarray, mm_per_unit: float, cfg: LandmarkConfig):
     """Raise :class:`ScanError` unless the mesh's bounding-box diagonal is head-sized."""
     ext = np.ptp(np.asarray(vertices, dtype=np.float64), axis=0)
@@ -269,6 +304,7 @@ def lift_landmarks(
     check_face_landmarks(scan, face_mm, cfg)
     toward = None if raw.camera is None else raw.camera.center() - np.mean(face, axis=0)
     check_handedness(scan, face_mm, toward)
+    check_ears_on_surface(scan, vertices, faces, raw.ears_3d, s, cfg)
     return np.concatenate([face_mm, raw.ears_3d * s])
 
 

@@ -211,19 +211,28 @@ def run_qa_status(
     missing: list[str],
     steps: list[list[tuple[str, PathLike, PathLike]]],
     out: PathLike,
+    failures: list[dict | None] | None = None,
 ):
     """The preprocessing status table (scan, split, status, step, error) -> TSV.
 
     ``missing`` the scan sheet's message per scan ("" when its files exist); ``steps`` per
     scan its steps in order as (name, output, log): the first step without output is where
-    the scan stands, with the error its log records (:func:`i3dmm.io.read_failure`).
+    the scan stands, with the error its log records (:func:`i3dmm.io.read_failure`);
+    ``failures`` per scan its current failure record (:mod:`i3dmm.preprocess.failures`) or
+    None: a scan with one failed at the record's step (it is left out of the run).
     """
     import pandas as pd
 
     rows = []
-    for scan, split, gone, chain in zip(scans, splits, missing, steps, strict=True):
+    failures = failures or [None] * len(scans)
+    for scan, split, gone, chain, record in zip(
+        scans, splits, missing, steps, failures, strict=True
+    ):
         if gone:
             rows.append(status_row(scan, split, [("inputs", False, str(ScanError(scan, gone)))]))
+            continue
+        if record is not None:
+            rows.append(status_row(scan, split, [(record["step"], False, record["error"])]))
             continue
         found = [(n, os.path.exists(o), io.read_failure(lg)) for n, o, lg in chain]
         rows.append(status_row(scan, split, found))

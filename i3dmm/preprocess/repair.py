@@ -42,6 +42,7 @@ class RepairReport:
     winding_fixed: bool = False
     holes_closed: list[float] = field(default_factory=list)
     neck_openings: int = 0
+    self_intersecting_faces: int = 0
 
     def summary(self) -> str:
         holes = ", ".join(f"{p:.0f}" for p in self.holes_closed) or "none"
@@ -51,8 +52,39 @@ class RepairReport:
             f"repaired {self.non_manifold_edges} non-manifold edges and "
             f"{self.non_manifold_vertices} vertices, winding "
             f"{'fixed' if self.winding_fixed else 'consistent'}, {self.neck_openings} neck "
-            f"opening(s) capped, small holes closed (perimeter mm): {holes}"
+            f"opening(s) capped, small holes closed (perimeter mm): {holes}, "
+            f"{self.self_intersecting_faces} self-intersecting faces"
         )
+
+
+def self_intersecting_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) bool: the faces of a mesh (V, 3), (F, 3) that cut through another face
+    (pymeshlab ``compute_selection_by_self_intersections_per_face``)."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int32)))
+    ms.compute_selection_by_self_intersections_per_face()
+    return np.asarray(ms.current_mesh().face_selection_array(), dtype=bool)
+
+
+def report_self_intersections(scan: str, vertices: np.ndarray, faces: np.ndarray) -> int:
+    """The number of faces of a closed head (V, 3) mm, (F, 3) that cut through others, with
+    a warning saying where (a patch or wall through the head makes its inside ambiguous)."""
+    import logging
+
+    bad = self_intersecting_faces(vertices, faces)
+    if bad.any():
+        at = np.round(np.asarray(vertices)[np.asarray(faces)[bad]].reshape(-1, 3).mean(axis=0), 1)
+        at = at.tolist()
+        logging.getLogger(__name__).warning(
+            "%s: %d of %d faces of the closed head intersect others, around %s (canonical mm)",
+            scan,
+            int(bad.sum()),
+            len(bad),
+            at,
+        )
+    return int(bad.sum())
 
 
 def to_meshset(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray):

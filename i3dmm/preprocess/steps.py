@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import os
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -56,6 +56,10 @@ class PreprocessConfig:
     align: AlignConfig = field(default_factory=AlignConfig)
     close: CloseConfig = field(default_factory=CloseConfig)
     qa: QAConfig = field(default_factory=QAConfig)
+    #: A training scan whose preprocessing fails: ``exclude`` leaves it out of alignment and
+    #: training (listed in results/qa/preprocess_status.tsv; it comes back once its files or
+    #: the failed step's settings change), ``stop`` keeps it in, so its failure stops them.
+    failed_training_scans: Literal["exclude", "stop"] = "exclude"
 
 
 def run_lift(scan: str, mesh_path: PathLike, landmarks_path: PathLike, cfg: LandmarkConfig, out):
@@ -227,6 +231,20 @@ def _mean_visible(points: np.ndarray) -> np.ndarray:
     return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
+def _without_failed(scans, lifted_paths, cropped_paths, outs):
+    """The scans whose landmarks and crop are not empty placeholders (a failed training scan,
+    :mod:`i3dmm.preprocess.failures`); the others' records become placeholders too."""
+    from i3dmm.preprocess.failures import failed_upstream, write_placeholders
+
+    failed = [failed_upstream([a, b]) for a, b in zip(lifted_paths, cropped_paths, strict=True)]
+    for scan, out, bad in zip(scans, outs, failed, strict=True):
+        if bad:
+            log.warning("%s: failed before alignment, left out of it", scan)
+            write_placeholders([out])
+    keep = [k for k, bad in enumerate(failed) if not bad]
+    return tuple([seq[k] for k in keep] for seq in (scans, lifted_paths, cropped_paths, outs))
+
+
 def run_align(
     scans: list[str],
     lifted_paths: list[PathLike],
@@ -245,6 +263,9 @@ def run_align(
     """
     if not (len(scans) == len(lifted_paths) == len(cropped_paths) == len(outs)):
         raise ValueError("scans, lifted_paths, cropped_paths and outs must have equal lengths")
+    scans, lifted_paths, cropped_paths, outs = _without_failed(
+        scans, lifted_paths, cropped_paths, outs
+    )
     if len(scans) < 2:
         raise ValueError(f"alignment needs at least 2 training scans, got {len(scans)}")
     lifted = [read_lifted(s, p) for s, p in zip(scans, lifted_paths, strict=True)]

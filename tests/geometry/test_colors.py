@@ -44,9 +44,9 @@ def test_texture_coordinates_outside_the_unit_square_wrap():
     inside = bilinear_sample(tex, uv)
     for shift in ([1.0, 0.0], [-2.0, 3.0], [0.0, -1.0]):
         np.testing.assert_allclose(bilinear_sample(tex, uv + shift), inside, atol=1e-5)
-    # halfway between the last and the first column: the two border texels' mean
-    edge = bilinear_sample(tex, np.array([[1.0, 1.0 - 0.5 / 5]]))
-    np.testing.assert_allclose(edge[0], (tex[0, -1] / 255.0 + tex[0, 0] / 255.0) / 2, atol=1e-6)
+    # the texel centres of the first and last columns, one period away
+    u = np.array([[0.5 / 7 + 1.0, 0.5], [-0.5 / 7, 0.5]])
+    np.testing.assert_allclose(bilinear_sample(tex, u), tex[[2, 2], [0, 6]] / 255.0, atol=1e-6)
 
 
 def test_faces_without_texture_take_the_vertex_colours():

@@ -167,6 +167,11 @@ def test_the_neck_is_the_opening_below_the_chin_not_the_longest():
     assert np.isclose(mesh.vertices[:, 1].min(), -100.5)  # the neck's wall and patch
     frustum = np.pi * 200.0 / 3 * (40.0**2 + 40.0 * 90.0 + 90.0**2)
     assert mesh.volume == pytest.approx(frustum, rel=0.02)
+    # the whole closing with the chin landmark (raw frame = canonical mm here)
+    from i3dmm.preprocess.closing import close_head_report
+
+    _, _, rep = close_head_report("cup", v, f, c, np.eye(4), 1000.0, cfg, chin=np.zeros(3))
+    assert rep.neck_openings == 1 and rep.self_intersecting_faces == 0
 
 
 def test_a_crown_opening_too_large_to_fill_names_the_scan_and_the_place():

@@ -50,9 +50,19 @@ def face_points_on(mesh, scale=1.0):
     return pts
 
 
-def raw(face_2d=None, face_3d=None, camera=None, units="mm"):
+#: Left ear points (top, bottom, front, back) on a sphere around the origin, as unit vectors.
+EAR_DIRECTIONS = np.array(
+    [[0.99, 0.12, 0.0], [0.96, -0.28, 0.0], [0.98, -0.1, 0.15], [0.98, -0.1, -0.15]]
+)
+EAR_DIRECTIONS /= np.linalg.norm(EAR_DIRECTIONS, axis=1, keepdims=True)
+
+
+def raw(face_2d=None, face_3d=None, camera=None, units="mm", radius=100.0):
+    """Landmarks of a sphere of ``radius``: the left ear on it, the right one covered (None:
+    both covered)."""
     ears = np.full((8, 3), np.nan)
-    ears[:4] = [[80, 10, 0], [80, -30, 0], [85, -10, 10], [85, -10, -10]]
+    if radius is not None:
+        ears[:4] = EAR_DIRECTIONS * radius
     return RawLandmarks(units, face_3d, face_2d, None, camera, ears)
 
 
@@ -78,10 +88,14 @@ def test_lift_landmarks_converts_units_to_mm():
     pts = face_points_on(sphere, scale=0.1)
     cam = front_camera(distance=60.0)
     lm = lift_landmarks(
-        "s", sphere.vertices, sphere.faces, raw(cam.project(pts), None, cam, "cm"), LandmarkConfig()
+        "s",
+        sphere.vertices,
+        sphere.faces,
+        raw(cam.project(pts), None, cam, "cm", 10.0),
+        LandmarkConfig(),
     )
     np.testing.assert_allclose(lm[:8], pts * 10.0, atol=1e-3)
-    assert np.isnan(lm[12:]).all() and np.allclose(lm[8:12, 0], [800, 800, 850, 850])
+    assert np.isnan(lm[12:]).all() and np.allclose(lm[8:12], EAR_DIRECTIONS * 100.0)
 
 
 def test_face_3d_passes_through():
@@ -178,7 +192,9 @@ def test_dlib_detects_a_rendered_face_and_lifts_it():
     assert px.shape == (8, 2) and len(DLIB68_TO_FACE) == 8
     assert px[0, 0] < px[1, 0] < px[2, 0] < px[3, 0]  # subject's right eye on the image left
     assert px[:4, 1].mean() < px[4, 1] < px[5:7, 1].mean() < px[7, 1]  # eyes, nose, mouth, chin
-    lm = lift_landmarks("astro", quad.vertices, quad.faces, raw(px, None, cam), LandmarkConfig())
+    lm = lift_landmarks(
+        "astro", quad.vertices, quad.faces, raw(px, None, cam, radius=None), LandmarkConfig()
+    )
     assert np.allclose(lm[:8, 2], 0.0, atol=1e-3)  # on the quad
     span = np.linalg.norm(lm[0] - lm[3])
     assert 70.0 < span < 140.0  # the face covers ~1/8 of the 900 mm quad
@@ -274,3 +290,17 @@ def test_a_camera_behind_the_head_is_told_as_such_not_as_a_mirrored_order():
     px = behind.project(pts * [1.0, 1.0, -1.0])
     with pytest.raises(ScanError, match="mirrored.*the camera sees the back of the head"):
         lift_landmarks("back2", sphere.vertices, sphere.faces, raw(px, None, behind), cfg)
+
+
+def test_ear_landmarks_off_the_surface_are_refused():
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=100.0)  # a 20 cm head in mm
+    pts = face_points_on(sphere)
+    lm = raw(None, pts)  # the left ear on the sphere, within its tessellation's 0.5 mm
+    lift_landmarks("on", sphere.vertices, sphere.faces, lm, LandmarkConfig())
+    ears = lm.ears_3d.copy()
+    ears[:4] = EAR_DIRECTIONS * 10.0 + [0.0, 3.0, 0.0]  # given in cm, the mesh in mm
+    cm = RawLandmarks("mm", pts, None, None, None, ears)
+    with pytest.raises(
+        ScanError, match=r"'cm': ear landmark left_ear_\w+ lies \d+\.\d mm from the mesh surface"
+    ):
+        lift_landmarks("cm", sphere.vertices, sphere.faces, cm, LandmarkConfig())

@@ -166,3 +166,17 @@ def test_several_openings_at_the_neck_each_get_a_wall_and_patch():
     low = closed.vertices[:, 1] * 1000.0 < mesh.vertices[:, 1].min()  # the patches' vertices
     strand = closed.vertices[low, 0] * 1000.0 > 45.0
     assert strand.any() and (~strand).any()  # one patch under the neck, one under the strand
+
+
+def test_self_intersections_after_closing_are_counted_and_reported(caplog):
+    from i3dmm.preprocess.repair import report_self_intersections
+
+    a = trimesh.creation.icosphere(subdivisions=3, radius=50.0)
+    b = trimesh.creation.icosphere(subdivisions=3, radius=50.0)
+    b.vertices += [60.0, 0.0, 0.0]  # two heads through each other
+    both = trimesh.util.concatenate([a, b])
+    with caplog.at_level("WARNING"):
+        n = report_self_intersections("x", both.vertices, both.faces)
+    assert 0 < n < len(both.faces) // 2
+    assert "x:" in caplog.text and "intersect others, around [30.0" in caplog.text
+    assert report_self_intersections("y", a.vertices, a.faces) == 0

@@ -84,8 +84,11 @@ def write_scan(root, scan, subject=0, split="train", seed=0, units="mm", face=No
     v, f = head_mesh()
     v = v * s
     face = HEAD_FACE * s if face is None else np.asarray(face)
-    if ears is None:
+    if ears is None:  # the left ear's four points, moved onto the surface
+        from i3dmm.geometry.surface import query_surface
+
         ears = np.array([[88.0, 30, 0], [88, -30, 0], [90, 0, 15], [90, 0, -15]]) * s
+        ears = query_surface(v, f, ears, sign_rays=1).closest.astype(np.float64)
     R = Rotation.from_euler("xyz", rng.uniform(-30, 30, 3), degrees=True).as_matrix()
     unit = UNITS_TO_MM[units]
     pose = np.eye(4)

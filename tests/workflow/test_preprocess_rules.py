@@ -165,3 +165,37 @@ def test_keep_going_completes_the_good_scans_and_reports_the_bad(tmp_path):
     log = out.stdout + out.stderr  # Snakemake's own log lists the failed scans and why
     assert f"preprocessing of scan 'gone' failed in inputs: {gone_error}" in log
     assert "preprocessing of scan 'mirror' failed in lift_landmarks: " + mirror_error in log
+
+
+def test_a_failed_training_scan_is_left_out_and_comes_back_once_fixed(tmp_path):
+    """A training scan whose landmarks are in the wrong units: `align_all` and the
+    preprocessing complete for the others, the status table says why it is out, the next
+    plan is empty, and once its file is fixed it comes back by itself."""
+    make_project(tmp_path, BASE)
+    row, _ = write_scan(tmp_path / "data", "x0", 1, "train", seed=5, units="m")
+    lm_path = tmp_path / "data/scans/x0/landmarks.json"
+    good = io.read_json(lm_path)
+    io.write_json(lm_path, dict(good, units="mm"))
+    add_rows(tmp_path, [row])
+    snakemake(tmp_path, "align_all")  # completes: x0 is left out of the alignment
+    summary = io.read_json(tmp_path / "results/align/summary.json")
+    assert summary["scans"] == ["a0", "a1", "b0"]
+    record = io.read_json(tmp_path / "results/failed/x0.json")
+    assert record["step"] == "lift_landmarks" and "wrong 'units'" in record["error"]
+    snakemake(tmp_path, *TARGETS)
+    status = pd.read_csv(tmp_path / "results/qa/preprocess_status.tsv", sep="\t").set_index("scan")
+    assert (status.loc[["a0", "a1", "b0", "t0"], "status"] == "ok").all()
+    assert status.loc["x0", "status"] == "failed" and status.loc["x0", "step"] == "lift_landmarks"
+    assert "scan 'x0'" in status.loc["x0", "error"] and "wrong 'units'" in status.loc["x0", "error"]
+    assert planned_jobs(tmp_path) == {}  # the plan stays the same while x0 is broken
+    io.write_json(lm_path, good)  # fixed: x0 comes back in
+    jobs = planned_jobs(tmp_path)
+    assert jobs["lift_landmarks"] == 1 and jobs["crop"] == 1 and jobs["align"] == 1
+    snakemake(tmp_path, *TARGETS)
+    assert io.read_json(tmp_path / "results/align/summary.json")["scans"] == [
+        "a0",
+        "a1",
+        "b0",
+        "x0",
+    ]
+    assert not (tmp_path / "results/failed/x0.json").exists()

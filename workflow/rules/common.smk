@@ -95,9 +95,8 @@ def load_sheet(path):
 
 
 SHEET = load_sheet(config["scans"])
-ALL_SCANS = list(SHEET["scan"])
-TRAIN_SCANS = list(SHEET.loc[SHEET["split"] == "train", "scan"])
-TEST_SCANS = list(SHEET.loc[SHEET["split"] == "test", "scan"])
+# Every scan of the sheet; ALL/TRAIN/TEST_SCANS below leave out the failed ones (FAILED).
+SHEET_SCANS = list(SHEET["scan"])
 
 
 wildcard_constraints:
@@ -109,7 +108,7 @@ PREPROCESS_STATUS = "results/qa/preprocess_status.tsv"
 
 def preprocess_steps(scan):
     """A scan's preprocessing steps in order: (rule name, output, log), the scan filled in."""
-    align = rules.align if scan in TRAIN_SCANS else rules.register
+    align = rules.align if SHEET.loc[scan, "split"] == "train" else rules.register
     steps = [
         (rules.lift_landmarks, LIFTED),
         (rules.crop, CROPPED),
@@ -131,14 +130,16 @@ def preprocess_status():
 
     from i3dmm.preprocess.qa import run_qa_status
 
-    if not ALL_SCANS:
+    if not SHEET_SCANS:
         return
+    failed = failed_scans()  # this run's failures recorded too
     table = run_qa_status(
-        ALL_SCANS,
-        [SHEET.loc[s, "split"] for s in ALL_SCANS],
-        [SHEET.loc[s, "missing"] for s in ALL_SCANS],
-        [preprocess_steps(s) for s in ALL_SCANS],
+        SHEET_SCANS,
+        [SHEET.loc[s, "split"] for s in SHEET_SCANS],
+        [SHEET.loc[s, "missing"] for s in SHEET_SCANS],
+        [preprocess_steps(s) for s in SHEET_SCANS],
         PREPROCESS_STATUS,
+        [failed.get(s) for s in SHEET_SCANS],
     )
     failed = table[table["status"] == "failed"]
     done = int((table["status"] == "ok").sum())
@@ -246,6 +247,90 @@ FIT_MESH = "results/fits/{scan}/mesh.ply"
 ABLATION_MODEL = "results/ablations/{variant}/model/model.pt"
 
 
+# A per-scan step that fails on a scan writes its failure record here (i3dmm.preprocess.failures).
+FAILURE_RECORD = "results/failed/{scan}.json"
+# The steps that write failure records: (script, its `cfg` param).
+FAILING_STEPS = {
+    "lift_landmarks": stage_config("landmarks"),
+    "crop": stage_config("preprocess").get("crop") or {},
+    "register": stage_config("preprocess").get("align") or {},
+    "close": stage_config("preprocess").get("close") or {},
+}
+
+
+def failed_scans():
+    """Scans left out of this run, {scan: {"step", "error"}}: those with a current failure
+    record, and training scans whose files are missing. A stale record (the scan's files or
+    the step's settings changed) lets the scan back in: its empty placeholder outputs are
+    removed so that its steps run again."""
+    from i3dmm.preprocess.failures import current_failure
+
+    settings = None
+    out = {}
+    for scan in SHEET_SCANS:
+        row = SHEET.loc[scan]
+        if row["missing"] and row["split"] == "train":
+            out[scan] = {"step": "inputs", "error": row["missing"]}
+        path = FAILURE_RECORD.format(scan=scan)
+        if scan in out or not os.path.exists(path):
+            continue
+        if settings is None:
+            settings = {
+                s: {"cfg": c, "code": code_version(s)} for s, c in FAILING_STEPS.items()
+            }
+        record = current_failure(path, [row["mesh"], row["landmarks"]], settings)
+        if record is not None:
+            out[scan] = {"step": record["step"], "error": record["error"]}
+        else:
+            for placeholder in (
+                LIFTED,
+                CROPPED,
+                CROPPED_TEXTURE,
+                "results/align/{scan}.json",
+            ):
+                placeholder = placeholder.format(scan=scan)
+                if os.path.exists(placeholder) and os.path.getsize(placeholder) == 0:
+                    os.remove(placeholder)
+    return out
+
+
+def exclude_failed_training_scans():
+    return STAGE_CONFIGS["preprocess"].failed_training_scans == "exclude"
+
+
+FAILED = failed_scans()
+if (
+    not exclude_failed_training_scans()
+):  # stop: a failed training scan stays in (and stops)
+    FAILED = {s: f for s, f in FAILED.items() if SHEET.loc[s, "split"] != "train"}
+# The alignment keeps a failed training scan among its inputs (the failed steps leave empty
+# placeholders it skips), so that its jobs stay the same from one run to the next.
+ALIGN_SCANS = [
+    s
+    for s in SHEET_SCANS
+    if SHEET.loc[s, "split"] == "train" and FAILED.get(s, {}).get("step") != "inputs"
+]
+ALL_SCANS = [s for s in SHEET_SCANS if s not in FAILED]
+TRAIN_SCANS = [s for s in ALL_SCANS if SHEET.loc[s, "split"] == "train"]
+TEST_SCANS = [s for s in ALL_SCANS if SHEET.loc[s, "split"] == "test"]
+
+
+def failure_record(wildcards):
+    """Params of the steps that record failures: the scan's failure record, its raw files,
+    and whether a failure finishes with placeholders (a training scan, failures excluded).
+    """
+    return FAILURE_RECORD.format(scan=wildcards.scan)
+
+
+def raw_files(wildcards):
+    return [SHEET.loc[wildcards.scan, "mesh"], SHEET.loc[wildcards.scan, "landmarks"]]
+
+
+def exclude_on_failure(wildcards):
+    train = SHEET.loc[wildcards.scan, "split"] == "train"
+    return bool(train and exclude_failed_training_scans())
+
+
 # All rules set their conda directive to CONDA_ENV (the project's environment.yml; its post-deploy
 # script installs the package). Local runs use the current environment.
 CONDA_ENV = "../../environment.yml"
@@ -296,7 +381,7 @@ def train_targets():
 def train_scan_table():
     """The training scans' names (a param, so adding a test scan does not retrain)."""
     cols = ["scan", "subject", "expression", "hairstyle"]
-    return SHEET.loc[SHEET["split"] == "train", cols].to_dict("records")
+    return SHEET.loc[TRAIN_SCANS, cols].to_dict("records")
 
 
 # -- fit --
@@ -324,6 +409,15 @@ def eval_methods():
     if stage_config("evaluate").get("linear_model", ""):
         methods.append("linear")
     return methods
+
+
+def failed_scan_list():
+    """The scans left out of this run: scan, split, step, error (listed beside the tables)."""
+    return [
+        {"scan": s, "split": SHEET.loc[s, "split"], **FAILED[s]}
+        for s in SHEET_SCANS
+        if s in FAILED
+    ]
 
 
 def fscore_thresholds_mm():

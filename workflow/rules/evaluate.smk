@@ -167,6 +167,7 @@ rule tables:
     params:
         code=code_version("tables"),
         fscore_mm=fscore_thresholds_mm(),
+        failed=failed_scan_list(),
     script:
         "../scripts/tables.py"
 

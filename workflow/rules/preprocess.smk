@@ -41,6 +41,9 @@ rule lift_landmarks:
     params:
         code=code_version("lift_landmarks"),
         cfg=stage_config("landmarks"),
+        failure=failure_record,
+        raw=raw_files,
+        exclude=exclude_on_failure,
     script:
         "../scripts/lift_landmarks.py"
 
@@ -63,6 +66,9 @@ rule crop:
     params:
         code=code_version("crop"),
         cfg=preprocess_cfg("crop"),
+        failure=failure_record,
+        raw=raw_files,
+        exclude=exclude_on_failure,
     script:
         "../scripts/crop.py"
 
@@ -70,10 +76,10 @@ rule crop:
 rule align:
     """Pairwise Procrustes + synchronisation of the training scans, refined by ICP on the face."""
     input:
-        landmarks=expand(LIFTED, scan=TRAIN_SCANS),
-        cropped=expand(CROPPED, scan=TRAIN_SCANS),
+        landmarks=expand(LIFTED, scan=ALIGN_SCANS),
+        cropped=expand(CROPPED, scan=ALIGN_SCANS),
     output:
-        records=[update(f"results/align/{s}.json") for s in TRAIN_SCANS],
+        records=[update(f"results/align/{s}.json") for s in ALIGN_SCANS],
         summary=ALIGN_SUMMARY,
         patches="results/align/patches.npz",
     log:
@@ -84,7 +90,7 @@ rule align:
         CONDA_ENV
     params:
         code=code_version("align"),
-        scans=TRAIN_SCANS,
+        scans=ALIGN_SCANS,
         cfg=preprocess_cfg("align"),
     script:
         "../scripts/align.py"
@@ -110,6 +116,9 @@ rule register:
     params:
         code=code_version("register"),
         cfg=preprocess_cfg("align"),
+        failure=failure_record,
+        raw=raw_files,
+        exclude=exclude_on_failure,
     script:
         "../scripts/register.py"
 
@@ -142,6 +151,9 @@ rule close:
     params:
         code=code_version("close"),
         cfg=preprocess_cfg("close"),
+        failure=failure_record,
+        raw=raw_files,
+        exclude=exclude_on_failure,
     script:
         "../scripts/close.py"
 

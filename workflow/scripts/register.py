@@ -1,18 +1,24 @@
-"""Adapter: a test scan's landmarks, cropped head + the training alignment -> its record."""
+"""Adapter: a test scan's landmarks, cropped head + the training alignment -> its record.
+
+A scan error writes the scan's failure record (the tables then leave the scan out)."""
 
 from i3dmm.config import from_mapping
 from i3dmm.log import setup_logging
 from i3dmm.preprocess.align import AlignConfig
+from i3dmm.preprocess.failures import recording_failure
 from i3dmm.preprocess.steps import run_register
 
 log = setup_logging(snakemake.log[0], "register")
-cfg = from_mapping(AlignConfig, snakemake.params.cfg, prefix="preprocess.align.")
-run_register(
-    snakemake.wildcards.scan,
-    snakemake.input.landmarks,
-    snakemake.input.cropped,
-    snakemake.input.summary,
-    snakemake.input.patches,
-    cfg,
-    snakemake.output[0],
-)
+p = snakemake.params
+cfg = from_mapping(AlignConfig, p.cfg, prefix="preprocess.align.")
+scan = snakemake.wildcards.scan
+with recording_failure(p.failure, scan, "register", p.raw, {"cfg": p.cfg, "code": p.code}):
+    run_register(
+        scan,
+        snakemake.input.landmarks,
+        snakemake.input.cropped,
+        snakemake.input.summary,
+        snakemake.input.patches,
+        cfg,
+        snakemake.output[0],
+    )
