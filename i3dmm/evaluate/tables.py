@@ -103,6 +103,12 @@ def collect(tables: Iterable[pd.DataFrame]) -> pd.DataFrame:
     return key.sort_values(["scan", "_m", "_r"]).drop(columns=["_m", "_r"]).reset_index(drop=True)
 
 
+def with_outside_share(df: pd.DataFrame, shares: Mapping[str, float]) -> pd.DataFrame:
+    """The collected table with a last column ``outside_share``: the share of each test head's
+    surface outside the unit cube (its fit covers only the part inside; 0 for most heads)."""
+    return df.assign(outside_share=df["scan"].map(lambda s: float(shares.get(s, 0.0))))
+
+
 def summary(df: pd.DataFrame) -> pd.DataFrame:
     """Per (region, method) means of the metric columns (NaN colour stays NaN)."""
     cols = [c for c, _, _ in METRICS]

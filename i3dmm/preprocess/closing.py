@@ -42,6 +42,9 @@ class CloseConfig:
     #: A boundary loop longer than ``max_hole_mm`` that reaches within this distance (mm) of
     #: the head's lowest point is another neck opening and gets its own wall and patch.
     neck_band_mm: float = 15.0
+    #: A test head may leave the unit cube with at most this share of its surface area (it is
+    #: fitted on the part inside: :mod:`i3dmm.preprocess.cube`); training heads must fit.
+    max_outside_share: float = 0.05
 
     def check(self) -> None:
         if self.patch_drop_mm < 0:
@@ -54,6 +57,8 @@ class CloseConfig:
             raise ValueError("preprocess.close.max_hole_mm must be > 0")
         if self.neck_band_mm < 0:
             raise ValueError("preprocess.close.neck_band_mm must be >= 0")
+        if not 0 <= self.max_outside_share < 1:
+            raise ValueError("preprocess.close.max_outside_share must be in [0, 1)")
 
 
 def merge_duplicates(
@@ -334,18 +339,21 @@ def close_head_report(
     mm_per_unit: float,
     cfg: CloseConfig,
     chin: np.ndarray | None = None,
+    test_scan: bool = False,
 ):
     """Cropped raw head -> watertight head in the model frame, with what the repair did.
 
     vertices (V, 3) raw mesh coordinates, faces (F, 3), colors (V, 3) uint8,
     raw_to_canonical (4, 4) raw mesh coordinates -> canonical mm, ``chin`` (3,) the chin
-    landmark in raw mesh coordinates (the neck opening is the one below it). Order: repair
+    landmark in raw mesh coordinates (the neck opening is the one below it); a ``test_scan``
+    may leave the cube (:func:`i3dmm.preprocess.cube.fit_test_head`). Order: repair
     (:func:`i3dmm.preprocess.repair.clean_mesh`), neck caps and small holes
     (:func:`close_loops`), winding (:func:`repair`), checks, scaling (:func:`normalise`).
     Returns the closed ``trimesh.Trimesh`` (model units, vertex colours), the (4, 4) raw ->
     model matrix and the :class:`i3dmm.preprocess.repair.RepairReport`.
     """
     from i3dmm.geometry.transforms import apply
+    from i3dmm.preprocess.cube import fit_test_head
     from i3dmm.preprocess.repair import clean_mesh, report_self_intersections
 
     M = np.asarray(raw_to_canonical, dtype=np.float64)
@@ -358,7 +366,12 @@ def close_head_report(
     mesh = repair(v, f, c)
     check_closed(scan, mesh)
     rep.self_intersecting_faces = report_self_intersections(scan, mesh.vertices, mesh.faces)
-    mesh.vertices = normalise(scan, mesh.vertices, mm_per_unit)
+    if test_scan:
+        mesh.vertices, rep.outside_share = fit_test_head(
+            scan, mesh.vertices, mesh.faces, mm_per_unit, cfg.max_outside_share
+        )
+    else:
+        mesh.vertices = normalise(scan, mesh.vertices, mm_per_unit)
     S = np.diag([1.0 / mm_per_unit] * 3 + [1.0])
     return mesh, S @ M, rep
 

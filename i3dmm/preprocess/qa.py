@@ -16,6 +16,7 @@ import pandas as pd
 from i3dmm import io
 from i3dmm.contract import Camera, ScanError
 from i3dmm.geometry.nearest import rms_distance
+from i3dmm.preprocess.cube import outside_share
 
 PathLike = str | os.PathLike
 log = logging.getLogger("i3dmm.preprocess.qa")
@@ -141,6 +142,7 @@ def head_row(
         "winding_consistent": bool(mesh.is_winding_consistent),
         "volume_ok": bool(mesh.is_watertight and mesh.volume > 0),
         "inside_cube": bool(np.abs(mesh.vertices).max() <= 1.0),
+        "outside_share": round(outside_share(mesh.vertices, mesh.faces), 5),
         "vertices": int(len(mesh.vertices)),
     }
 

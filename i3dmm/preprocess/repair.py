@@ -43,6 +43,7 @@ class RepairReport:
     holes_closed: list[float] = field(default_factory=list)
     neck_openings: int = 0
     self_intersecting_faces: int = 0
+    outside_share: float = 0.0
 
     def summary(self) -> str:
         holes = ", ".join(f"{p:.0f}" for p in self.holes_closed) or "none"
@@ -53,7 +54,8 @@ class RepairReport:
             f"{self.non_manifold_vertices} vertices, winding "
             f"{'fixed' if self.winding_fixed else 'consistent'}, {self.neck_openings} neck "
             f"opening(s) capped, small holes closed (perimeter mm): {holes}, "
-            f"{self.self_intersecting_faces} self-intersecting faces"
+            f"{self.self_intersecting_faces} self-intersecting faces, "
+            f"{self.outside_share:.2%} of the surface outside the cube"
         )
 
 

@@ -348,10 +348,12 @@ def run_close(
     out_landmarks: PathLike,
     cropped_texture: PathLike | None = None,
     out_texture: PathLike | None = None,
+    test_scan: bool = False,
 ):
     """Cropped head + alignment -> watertight normalised head, transform, model landmarks;
     with ``cropped_texture`` and ``out_texture`` also the head's texture file (the crop's
-    texture coordinates carried onto the head's faces; the patches have none)."""
+    texture coordinates carried onto the head's faces; the patches have none). A
+    ``test_scan`` may leave the cube up to ``cfg.max_outside_share`` of its surface."""
     mesh = io.load_mesh(cropped_path, scan)
     rec = io.read_json(align_path)
     colors = vertex_colors(mesh, grey=GREY)
@@ -365,6 +367,7 @@ def run_close(
         rec["mm_per_unit"],
         cfg,
         chin=lm[CHIN] / unit_mm,
+        test_scan=test_scan,
     )
     io.write_mesh(out_head, closed)
     if out_texture is not None:
@@ -379,7 +382,13 @@ def run_close(
         io.write_texture(out_texture, uv, None if uv is None else tex["image"], len(closed.faces))
     io.write_json(
         out_transform,
-        {"scan": scan, "matrix": M, "mm_per_unit": rec["mm_per_unit"], "repair": rep.summary()},
+        {
+            "scan": scan,
+            "matrix": M,
+            "mm_per_unit": rec["mm_per_unit"],
+            "repair": rep.summary(),
+            "outside_share": rep.outside_share,
+        },
     )
     io.write_json(
         out_landmarks,

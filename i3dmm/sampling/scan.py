@@ -75,6 +75,17 @@ def _edges_paired(faces: np.ndarray) -> bool:
     return len(groups) * 2 == len(edges)
 
 
+def inside_cube(samples: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], int]:
+    """The samples (arrays of N rows, ``points`` (N, 3) model units) inside [-1, 1]^3, and
+    how many were left out."""
+    keep = np.all(np.abs(samples["points"]) <= 1.0, axis=1)
+    n = len(keep)
+    if keep.all():
+        return samples, 0
+    out = {k: (a[keep] if np.ndim(a) and len(a) == n else a) for k, a in samples.items()}
+    return out, int(n - keep.sum())
+
+
 def run_sample(
     scan: str,
     head_path,
@@ -111,6 +122,9 @@ def run_sample(
         mesh, landmarks, cfg, scan, float(mm_per_unit), nthreads=nthreads, face_texture=texture
     )
     seconds = time.perf_counter() - t0
+    samples, dropped = inside_cube(samples)
+    if dropped:  # a test head larger than the cube: fitted on the part inside it
+        log.warning("%s: %d samples outside the unit cube left out", scan, dropped)
     io.write_npz(out, **samples)
     counts = np.bincount(samples["kind"], minlength=3)
     summary = {

@@ -93,3 +93,21 @@ def test_fscore_labels_carry_millimetres_and_notes_say_what_baselines_know():
     md = markdown(table(), (3.1, 1.0, 2.5))
     assert "F-score @3.1 mm" in md and "oracle" not in md
     assert "3.1 mm" in html(table(), (3.1, 1.0, 2.5))
+
+
+def test_failed_scans_are_listed_beside_the_tables_and_the_outside_share_is_a_column():
+    from i3dmm.evaluate.tables import with_outside_share
+
+    df = table()
+    failed = [{"scan": "big", "split": "test", "step": "close", "error": "scan 'big': a | b"}]
+    md = markdown(df, failed=failed)
+    assert (
+        "Left out (1 scans failed):" in md and "| big | test | close | scan 'big': a \\| b |" in md
+    )
+    assert "Left out" not in markdown(df)
+    page = html(df, failed=failed)
+    assert "<td>big</td><td>test</td><td>close</td>" in page
+    shares = with_outside_share(df, {"s2": 0.012})
+    assert list(shares.columns) == [*COLUMNS, "outside_share"]
+    assert set(shares.loc[shares["scan"] == "s2", "outside_share"]) == {0.012}
+    assert set(shares.loc[shares["scan"] == "s1", "outside_share"]) == {0.0}

@@ -181,3 +181,35 @@ def test_a_crown_opening_too_large_to_fill_names_the_scan_and_the_place():
     with pytest.raises(ScanError, match=r"'cup'.*hole of 5\d\d mm perimeter.*\+100 mm above the "
                        r"chin.*not the neck.*max_hole_mm = 250"):  # fmt: skip
         close_loops("cup", v, f, c, CloseConfig(), chin_y=0.0)
+
+
+def test_a_test_head_larger_than_the_cube_is_kept_with_its_outside_share():
+    from i3dmm.preprocess.closing import close_head_report
+
+    v, f = head_mesh()
+    c = np.full((len(v), 3), 200, np.uint8)
+    cv, cf, cc = crop_head("h", v, f, c, HEAD_FACE, CropConfig())
+    M = rigid(np.eye(3), [0.0, 0.0, -20.0])
+    reach = float(np.abs(close_head("h", cv, cf, cc, M, 400.0, CloseConfig())[0].vertices).max())
+    mpu = 400.0 * reach / 1.01  # the head reaches 1% beyond the cube
+    with pytest.raises(ScanError, match="'h'.*unit cube"):  # a training head must fit
+        close_head_report("h", cv, cf, cc, M, mpu, CloseConfig())
+    # its flat neck patch is the lowest point: all of it leaves the cube
+    loose = CloseConfig(max_outside_share=0.2)
+    mesh, _, rep = close_head_report("h", cv, cf, cc, M, mpu, loose, test_scan=True)
+    assert np.abs(mesh.vertices).max() == pytest.approx(1.01)
+    assert 0 < rep.outside_share < 0.2 and "outside the cube" in rep.summary()
+    strict = CloseConfig(max_outside_share=rep.outside_share / 2)
+    with pytest.raises(ScanError, match=r"'h': \d+\.\d% of the head's surface lies outside"):
+        close_head_report("h", cv, cf, cc, M, mpu, strict, test_scan=True)
+
+
+def test_samples_outside_the_cube_are_left_out():
+    from i3dmm.sampling.scan import inside_cube
+
+    points = np.array([[0.0, 0.0, 0.0], [0.0, 1.2, 0.0], [-0.9, 0.5, 0.99]], np.float32)
+    samples = {"points": points, "sdf": np.arange(3.0), "landmarks": np.zeros((16, 3))}
+    kept, dropped = inside_cube(samples)
+    assert (
+        dropped == 1 and kept["sdf"].tolist() == [0.0, 2.0] and kept["landmarks"].shape == (16, 3)
+    )

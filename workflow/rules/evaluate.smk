@@ -138,6 +138,7 @@ rule tables:
             scan=TEST_SCANS,
             method=eval_methods(),
         ),
+        transforms=expand(HEAD_TRANSFORM, scan=TEST_SCANS),
     output:
         csv=report(
             "results/tables/reconstruction.csv",

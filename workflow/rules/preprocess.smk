@@ -154,6 +154,7 @@ rule close:
         failure=failure_record,
         raw=raw_files,
         exclude=exclude_on_failure,
+        test=lambda wc: SHEET.loc[wc.scan, "split"] == "test",
     script:
         "../scripts/close.py"
 

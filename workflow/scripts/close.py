@@ -27,4 +27,5 @@ with recording_failure(p.failure, scan, "close", p.raw, {"cfg": p.cfg, "code": p
         snakemake.output.landmarks,
         cropped_texture=snakemake.input.cropped_texture,
         out_texture=snakemake.output.texture,
+        test_scan=bool(p.test),
     )
