@@ -143,7 +143,7 @@ def test_keep_going_completes_the_good_scans_and_reports_the_bad(tmp_path):
     io.write_json(tmp_path / "data/scans/mirror/landmarks.json", doc)
     gone = dict(mirror, scan="gone", mesh="scans/gone/mesh.ply", landmarks=mirror["landmarks"])
     add_rows(tmp_path, [mirror, gone])
-    assert planned_jobs(tmp_path)["missing_input"] == 1  # the DAG builds
+    assert "missing_input" not in planned_jobs(tmp_path)  # the DAG builds, 'gone' left out
 
     out = snakemake(tmp_path, "--keep-going", *TARGETS, check=False)
     assert out.returncode != 0
@@ -151,7 +151,7 @@ def test_keep_going_completes_the_good_scans_and_reports_the_bad(tmp_path):
         assert (tmp_path / f"results/preprocessed/{scan}/head.ply").exists()
         assert (tmp_path / f"results/qa/preprocess/{scan}.png").exists()
     gone_error = "scan 'gone': mesh file 'data/scans/gone/mesh.ply'"
-    assert gone_error in (tmp_path / "logs/missing/gone.log").read_text()
+    assert not (tmp_path / "logs/missing/gone.log").exists()  # known before any job ran
     mirror_error = "scan 'mirror': face landmark order looks mirrored"
     assert mirror_error in (tmp_path / "logs/landmarks/mirror.log").read_text()
     status = pd.read_csv(tmp_path / "results/qa/preprocess_status.tsv", sep="\t").set_index("scan")

@@ -260,7 +260,7 @@ FAILING_STEPS = {
 
 def failed_scans():
     """Scans left out of this run, {scan: {"step", "error"}}: those with a current failure
-    record, and training scans whose files are missing. A stale record (the scan's files or
+    record, and those whose files are missing. A stale record (the scan's files or
     the step's settings changed) lets the scan back in: its empty placeholder outputs are
     removed so that its steps run again."""
     from i3dmm.preprocess.failures import current_failure
@@ -269,7 +269,7 @@ def failed_scans():
     out = {}
     for scan in SHEET_SCANS:
         row = SHEET.loc[scan]
-        if row["missing"] and row["split"] == "train":
+        if row["missing"]:
             out[scan] = {"step": "inputs", "error": row["missing"]}
         path = FAILURE_RECORD.format(scan=scan)
         if scan in out or not os.path.exists(path):
