@@ -8,6 +8,8 @@ Works on any scan sheet (generated or real): it reads only the sheet's meshes an
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pandas as pd
 
@@ -131,7 +133,13 @@ def contact_sheet(
     images = []
     for scan in pick_scans(sheet, max_tiles):
         row = sheet.loc[scan]
-        mesh = load_mesh(row["mesh"], scan)
+        try:
+            mesh = load_mesh(row["mesh"], scan)
+        except ScanError as exc:  # the scan's own steps report it; the others are shown
+            logging.getLogger(__name__).warning("contact sheet: %s", exc)
+            blank = np.full((h, w, 3), 255, np.uint8)
+            images += [put_label(blank, f"{scan}\n{row['split']}\nunreadable"), blank]
+            continue
         try:
             lm = read_raw_landmarks(scan, row["landmarks"])
         except ScanError:

@@ -392,6 +392,26 @@ def test_contact_sheet_of_generated_scans(tiny):
     assert (np.abs(img.astype(int) - OPEN_EDGE_RGB).sum(2) < 30).sum() > 10
 
 
+def test_contact_sheet_shows_the_other_scans_when_one_is_unreadable(tiny, tmp_path):
+    import shutil
+
+    from i3dmm.synthetic.contact_sheet import contact_sheet
+
+    cfg, out, sheet = tiny
+    first = sheet.index[0]
+    broken = tmp_path / "broken"
+    shutil.copytree(Path(sheet.loc[first, "mesh"]).parent, broken)
+    for png in broken.glob("*.png"):
+        png.write_bytes(b"")  # the texture (and the photo) empty
+    sheet = sheet.iloc[:2].copy()
+    sheet.loc[first, "mesh"] = str(broken / Path(sheet.loc[first, "mesh"]).name)
+    img = contact_sheet(sheet, max_tiles=2, cols=2, tile=(80, 100))
+    assert img.shape == (102 + 2, 4 * 82 + 2, 3)
+    tiles = [img[2:102, 2 + c * 82 : 2 + c * 82 + 80].astype(int).sum(2) < 600 for c in range(4)]
+    shown = sorted(float(t.mean()) for t in tiles)
+    assert shown[0] < 0.05 and shown[-1] > 0.1  # a blank (labelled) pair and the other scan
+
+
 def test_unit_and_landmark_kind_fractions_are_exact():
     cfg = S.SynthConfig(cm_fraction=0.25, face_3d_fraction=0.1, detect_fraction=0.2)
     specs = S.dataset_specs(cfg)
