@@ -77,7 +77,8 @@ def _edges_paired(faces: np.ndarray) -> bool:
 
 def inside_cube(samples: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], int]:
     """The samples (arrays of N rows, ``points`` (N, 3) model units) inside [-1, 1]^3, and
-    how many were left out."""
+    how many were left out: a test head larger than the cube is fitted on the part inside it
+    (a head inside the cube keeps all its samples, also those the sampling spread beyond)."""
     keep = np.all(np.abs(samples["points"]) <= 1.0, axis=1)
     n = len(keep)
     if keep.all():
@@ -122,8 +123,8 @@ def run_sample(
         mesh, landmarks, cfg, scan, float(mm_per_unit), nthreads=nthreads, face_texture=texture
     )
     seconds = time.perf_counter() - t0
-    samples, dropped = inside_cube(samples)
-    if dropped:  # a test head larger than the cube: fitted on the part inside it
+    if np.abs(mesh.vertices).max() > 1.0:  # a test head larger than the cube
+        samples, dropped = inside_cube(samples)
         log.warning("%s: %d samples outside the unit cube left out", scan, dropped)
     io.write_npz(out, **samples)
     counts = np.bincount(samples["kind"], minlength=3)
