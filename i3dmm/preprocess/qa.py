@@ -117,10 +117,10 @@ def landmark_residual_mm(model_landmarks: np.ndarray, mean_mm: np.ndarray, mm_pe
 
 def qa_table(rows: list[dict]) -> pd.DataFrame:
     """The QA table: one row per scan, columns scan, residual_mm, residual_ok, watertight,
-    vertices, ..."""
+    ..., inside_cube, outside_share (of the surface, :mod:`i3dmm.preprocess.cube`), vertices."""
     cols = ["scan", "split", "residual_mm", "residual_ok", "watertight", "winding_consistent"]
     cols += ["volume_ok"]
-    cols += ["inside_cube", "vertices"]
+    cols += ["inside_cube", "outside_share", "vertices"]
     df = pd.DataFrame(rows)
     missing = [c for c in cols if c not in df.columns]
     if missing:

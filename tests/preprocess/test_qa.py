@@ -19,6 +19,22 @@ def _model_landmarks(face_mm, mm_per_unit=200.0):
     return lm
 
 
+def test_the_share_of_a_head_outside_the_cube_is_a_column():
+    from i3dmm.preprocess.qa import qa_table
+
+    head = trimesh.creation.box(extents=[2.0, 2.0, 2.0])
+    head = head.subdivide().subdivide().subdivide()
+    head.vertices[:, 0] += 0.5  # a quarter of the x extent out: the +x face and 1/4 of 4 sides
+    lm = _model_landmarks(HEAD_FACE)
+    row = head_row("big", "test", head, lm, HEAD_FACE, 200.0, 5.0)
+    assert not row["inside_cube"] and row["outside_share"] == pytest.approx(2 / 6, abs=0.02)
+    inside = head_row(
+        "ok", "test", trimesh.creation.icosphere(radius=0.5), lm, HEAD_FACE, 200.0, 5.0
+    )
+    assert inside["outside_share"] == 0.0
+    assert list(qa_table([row, inside]).columns)[-2:] == ["outside_share", "vertices"]
+
+
 def test_residual_over_the_limit_is_flagged():
     head = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
     limit = QAConfig().max_residual_mm
