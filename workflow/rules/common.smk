@@ -298,11 +298,17 @@ def exclude_failed_training_scans():
     return STAGE_CONFIGS["preprocess"].failed_training_scans == "exclude"
 
 
-FAILED = failed_scans()
-if (
-    not exclude_failed_training_scans()
-):  # stop: a failed training scan stays in (and stops)
-    FAILED = {s: f for s, f in FAILED.items() if SHEET.loc[s, "split"] != "train"}
+def left_out_scans():
+    """FAILED: failed_scans(), without the training scans when the config says `stop`
+    (a failed training scan then stays in, and its failure stops alignment and training).
+    """
+    failed = failed_scans()
+    if exclude_failed_training_scans():
+        return failed
+    return {s: f for s, f in failed.items() if SHEET.loc[s, "split"] != "train"}
+
+
+FAILED = left_out_scans()
 # The alignment keeps a failed training scan among its inputs (the failed steps leave empty
 # placeholders it skips), so that its jobs stay the same from one run to the next.
 ALIGN_SCANS = [
