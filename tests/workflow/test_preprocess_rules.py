@@ -199,3 +199,20 @@ def test_a_failed_training_scan_is_left_out_and_comes_back_once_fixed(tmp_path):
         "x0",
     ]
     assert not (tmp_path / "results/failed/x0.json").exists()
+
+
+def test_failed_training_scans_stop_the_alignment_when_configured(tmp_path):
+    make_project(tmp_path, BASE[:3])
+    row, _ = write_scan(tmp_path / "data", "x0", 1, "train", seed=5, units="m")
+    lm_path = tmp_path / "data/scans/x0/landmarks.json"
+    io.write_json(lm_path, dict(io.read_json(lm_path), units="mm"))
+    add_rows(tmp_path, [row])
+    stop = tmp_path / "config" / "stop.yaml"
+    stop.write_text("preprocess: {failed_training_scans: stop}\n")
+    out = snakemake(tmp_path, "align_all", "--configfile", str(stop), check=False)
+    assert out.returncode != 0 and not (tmp_path / "results/align/summary.json").exists()
+    assert "wrong 'units'" in io.read_json(tmp_path / "results/failed/x0.json")["error"]
+    assert planned_jobs(tmp_path, "align_all", "--configfile", str(stop))["lift_landmarks"] == 1
+    # the default (exclude) leaves it out: the alignment of the others completes
+    snakemake(tmp_path, "align_all")
+    assert io.read_json(tmp_path / "results/align/summary.json")["scans"] == ["a0", "a1", "b0"]
