@@ -52,6 +52,26 @@ def stage_configs(config: Mapping[str, Any]) -> dict[str, Any]:
     }
 
 
+def check_ablation_variants(config: Mapping[str, Any]) -> None:
+    """Every ablation variant's sections (section ``ablations``: name -> overrides) merged
+    into ``config`` and checked like the stage sections, so that a wrong key fails when the
+    workflow is parsed, not only when the variant's jobs run. Raises ``ValueError``."""
+    from i3dmm.config import from_mapping
+    from i3dmm.evaluate.ablation import variant_section
+
+    classes = stage_classes()
+    variants = config.get("ablations") or {}
+    for variant, override in variants.items():
+        for section in override or {}:
+            if section not in classes:
+                raise ValueError(
+                    f"ablations.{variant}: unknown config section {section!r}, "
+                    f"expected one of {sorted(classes)}"
+                )
+            merged = variant_section(config, variants, variant, section)
+            from_mapping(classes[section], merged, prefix=f"ablations.{variant}.{section}.")
+
+
 def restated_defaults(section: Mapping[str, Any], cls: type, prefix: str = "") -> list[str]:
     """The keys of a config ``section`` (nested sections included) whose value equals the
     dataclass default: each is a second copy of a default, which a shipped config must not

@@ -22,6 +22,7 @@ from i3dmm.evaluate.tables import (
     markdown,
     metric_rows,
     table_figure,
+    with_outside_share,
 )
 from i3dmm.geometry.colors import GREY, mesh_color_source, vertex_colors
 
@@ -149,18 +150,28 @@ def run_linear(
 def run_tables(
     *,
     metrics: Sequence[PathLike],
+    transforms: Sequence[PathLike],
+    failed: Sequence[dict],
     fscore_mm: Sequence[float],
     out_csv: PathLike,
     out_md: PathLike,
     out_html: PathLike,
     out_png: PathLike,
 ) -> None:
-    """Per-scan metric CSVs -> the reconstruction table as CSV, Markdown, HTML and PNG."""
+    """Per-scan metric CSVs of the scans that completed -> the reconstruction table as CSV
+    (with each head's share outside the cube, from its ``transforms``), Markdown and HTML
+    (listing the ``failed`` test scans: scan, split, step, error) and PNG."""
     table = collect(io.read_table(p) for p in metrics)
+    shares = {}
+    for path in transforms:
+        record = io.read_json(path)
+        shares[record["scan"]] = record.get("outside_share", 0.0)
     thresholds = tuple(fscore_mm)
-    io.write_table(out_csv, table)
-    io.write_text(out_md, markdown(table, thresholds))
-    io.write_text(out_html, html(table, thresholds))
+    for f in failed:
+        log.warning("left out of the tables: %s (%s) failed in %s: %s", *f.values())
+    io.write_table(out_csv, with_outside_share(table, shares))
+    io.write_text(out_md, markdown(table, thresholds, failed))
+    io.write_text(out_html, html(table, thresholds, failed))
     io.save_figure(out_png, table_figure(table, thresholds))
     log.info("\n%s", markdown(table, thresholds))
 

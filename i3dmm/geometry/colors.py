@@ -13,10 +13,20 @@ from __future__ import annotations
 
 import numpy as np
 
+from i3dmm.contract.meshfile import rgb8_image
 from i3dmm.geometry.surface import interpolate_on_faces
 
 #: Grey (uint8) given to meshes without any colour where a colour is required.
 GREY = 180
+
+
+def wrap_uv(uv: np.ndarray) -> np.ndarray:
+    """Texture coordinates (N, 2) outside [0, 1] moved into it by whole periods: the texture
+    repeats, as OBJ/MTL (``-clamp off``, the default) and glTF (``REPEAT``, the default
+    sampler) define it; coordinates in [0, 1] (1 included) stay."""
+    uv = np.asarray(uv, dtype=np.float64)
+    outside = (uv < 0.0) | (uv > 1.0)
+    return np.where(outside, uv - np.floor(uv), uv)
 
 
 def bilinear_sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -24,8 +34,9 @@ def bilinear_sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
 
     Args:
         image: (H, W, C) uint8 or float texture; row 0 is the top of the image.
-        uv: (N, 2) texture coordinates, OBJ convention (u right, v up, [0, 1]); values outside
-            are clamped to the border (no wrapping).
+        uv: (N, 2) texture coordinates, OBJ convention (u right, v up); outside [0, 1] the
+            texture repeats (:func:`wrap_uv`); inside, the look-up stops at the image's border
+            (ours: the opposite border does not bleed in at u or v = 0 or 1).
 
     Returns:
         (N, C) float32, uint8 images scaled to [0, 1].
@@ -36,11 +47,12 @@ def bilinear_sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
         raise ValueError(f"image must have shape (H, W, C), got {image.shape}")
     if uv.ndim != 2 or uv.shape[1] != 2:
         raise ValueError(f"uv must have shape (N, 2), got {uv.shape}")
+    uv = wrap_uv(uv)
     h, w = image.shape[:2]
     img = image.astype(np.float32) / 255.0 if image.dtype == np.uint8 else image.astype(np.float32)
     # Pixel centres sit at (i + 0.5) / W; texel coordinates relative to them.
-    x = np.clip(uv[:, 0], 0.0, 1.0) * w - 0.5
-    y = (1.0 - np.clip(uv[:, 1], 0.0, 1.0)) * h - 0.5
+    x = uv[:, 0] * w - 0.5
+    y = (1.0 - uv[:, 1]) * h - 0.5
     x0 = np.floor(x)
     y0 = np.floor(y)
     fx = (x - x0)[:, None].astype(np.float32)
@@ -55,7 +67,8 @@ def bilinear_sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
 
 
 def texture_image(mesh) -> np.ndarray | None:
-    """(H, W, 3) uint8 texture of a ``trimesh.Trimesh`` with UVs, or None."""
+    """(H, W, 3) uint8 texture of a ``trimesh.Trimesh`` with UVs, or None. 16-bit, greyscale,
+    palette and alpha images are decoded to their RGB colours (:func:`rgb8_image`)."""
     visual = mesh.visual
     if getattr(visual, "kind", None) != "texture" or getattr(visual, "uv", None) is None:
         return None
@@ -63,7 +76,7 @@ def texture_image(mesh) -> np.ndarray | None:
     image = getattr(material, "image", None)
     if image is None:
         image = getattr(material, "baseColorTexture", None)
-    return None if image is None else np.asarray(image.convert("RGB"))
+    return None if image is None else rgb8_image(image)
 
 
 def vertex_colors(mesh, grey: int | None = None) -> np.ndarray | None:

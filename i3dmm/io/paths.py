@@ -17,6 +17,8 @@ class ResultPaths:
 
     #: Stand-in for the raw files of a scan whose sheet row names a missing file.
     missing: str = "results/missing/{scan}.flag"
+    #: A per-scan step's failure record (step, error, what it depended on).
+    failure: str = "results/failed/{scan}.json"
     #: The 16 landmarks lifted to the raw mesh (mm).
     lifted: str = "results/landmarks/{scan}.json"
     #: The cropped head and its per-corner texture colours.

@@ -44,6 +44,9 @@ class LandmarkConfig:
     collinear_tol: float = 0.05
     #: Image upsampling steps of dlib's face detector (detect mode only).
     detector_upsample: int = 1
+    #: Ear landmarks farther than this (mm) from the mesh surface are refused (ours: a point
+    #: picked on the scan lies on it; ears given in cm for a mesh in mm lie 10-30 mm off).
+    max_ear_offset_mm: float = 5.0
 
     def check(self) -> None:
         for name in ("eye_span_mm", "mesh_size_mm"):
@@ -54,6 +57,8 @@ class LandmarkConfig:
             raise ValueError("landmarks.collinear_tol must be in (0, 1)")
         if self.detector_upsample < 0:
             raise ValueError("landmarks.detector_upsample must be >= 0")
+        if not self.max_ear_offset_mm > 0:
+            raise ValueError("landmarks.max_ear_offset_mm must be > 0")
 
 
 def cast_rays(
@@ -170,17 +175,86 @@ def face_handedness(face: np.ndarray, toward_viewer: np.ndarray | None = None, m
 def check_handedness(scan: str, face: np.ndarray, toward_viewer: np.ndarray | None = None):
     """Raise :class:`ScanError` if the face landmarks' left/right order looks mirrored
     (:func:`face_handedness`)."""
+    if toward_viewer is not None:
+        check_camera_faces(scan, face, toward_viewer)
     signs = face_handedness(face, toward_viewer)
     if signs is None:
         return
     flipped = [part for part, s in zip(("eye", "mouth"), signs, strict=True) if s < 0]
     if flipped:
+        back = (
+            "; or the camera sees the back of the head: 2D landmarks lifted along its rays "
+            f"land there (their nose tip stands {nose_relief(face)[0]:.0f} mm out of the "
+            "corners' plane)"
+            if toward_viewer is not None
+            else ""
+        )
         raise ScanError(
             scan,
             f"face landmark order looks mirrored ({' and '.join(flipped)} corners: the "
             "subject's left and right swapped): the order is right eye outer, right eye "
             "inner, left eye inner, left eye outer, nose tip, mouth right, mouth left, chin, "
-            "left/right of the subject (or the mesh is a mirror image)",
+            f"left/right of the subject (or the mesh is a mirror image{back})",
+        )
+
+
+def nose_relief(face: np.ndarray) -> tuple[float, np.ndarray]:
+    """How far (mm) the nose tip of (8, 3) face landmarks stands out of the plane of the eye
+    and mouth corners, and that plane's unit normal (3,) on the nose's side."""
+    face = np.asarray(face, dtype=np.float64)
+    corners = face[[*EYE_CORNERS, *MOUTH_CORNERS]]
+    centre = corners.mean(axis=0)
+    normal = np.linalg.svd(corners - centre)[2][2]
+    nose = float((face[NOSE_TIP] - centre) @ normal)
+    return abs(nose), normal * (np.sign(nose) or 1.0)
+
+
+def check_camera_faces(
+    scan: str, face: np.ndarray, toward_viewer: np.ndarray, min_nose: float = 2.0
+) -> None:
+    """Raise :class:`ScanError` when the camera that saw the face (``toward_viewer`` (3,), face
+    -> camera centre) sits behind it: the nose tip of ``face`` (8, 3) mm points away from the
+    camera. Such a camera makes every left/right order look mirrored, so it is told first."""
+    relief, forward = nose_relief(face)
+    toward = np.asarray(toward_viewer, dtype=np.float64)
+    if relief < min_nose or float(forward @ toward) >= 0:
+        return
+    angle = np.degrees(np.arccos(np.clip(forward @ toward / np.linalg.norm(toward), -1, 1)))
+    raise ScanError(
+        scan,
+        f"the camera faces away from the face: it sits behind the face landmarks ({angle:.0f} "
+        "deg from the direction the nose points), so it sees the back of the head; check "
+        "camera.R and camera.t (OpenCV convention: x_cam = R x + t, the camera looks along +z)",
+    )
+
+
+def check_ears_on_surface(
+    scan: str,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    ears: np.ndarray,
+    mm_per_unit: float,
+    cfg: LandmarkConfig,
+) -> None:
+    """Raise :class:`ScanError` naming the ear landmark farthest from the mesh surface when it
+    lies more than ``cfg.max_ear_offset_mm`` off it. vertices (V, 3), faces (F, 3), ears (8, 3)
+    in mesh units (NaN rows: covered ears)."""
+    from i3dmm.geometry.surface import query_surface
+
+    seen = np.flatnonzero(np.isfinite(ears).all(axis=1))
+    if len(seen) == 0 or len(faces) == 0:
+        return
+    q = query_surface(vertices, faces, ears[seen], sign_rays=1)
+    off = np.abs(q.sdf) * mm_per_unit
+    worst = int(np.argmax(off))
+    if off[worst] > cfg.max_ear_offset_mm:
+        name = ALL_LANDMARKS[8 + int(seen[worst])]
+        n_off = int((off > cfg.max_ear_offset_mm).sum())
+        raise ScanError(
+            scan,
+            f"ear landmark {name} lies {off[worst]:.1f} mm from the mesh surface (more than "
+            f"landmarks.max_ear_offset_mm = {cfg.max_ear_offset_mm:g}; {n_off} of {len(seen)} "
+            "ear points off it): ears_3d must be points on the mesh, in its 'units'",
         )
 
 
@@ -230,6 +304,7 @@ def lift_landmarks(
     check_face_landmarks(scan, face_mm, cfg)
     toward = None if raw.camera is None else raw.camera.center() - np.mean(face, axis=0)
     check_handedness(scan, face_mm, toward)
+    check_ears_on_surface(scan, vertices, faces, raw.ears_3d, s, cfg)
     return np.concatenate([face_mm, raw.ears_3d * s])
 
 

@@ -16,6 +16,7 @@ import numpy as np
 from i3dmm import io
 from i3dmm.contract import Camera, ScanError
 from i3dmm.geometry.nearest import rms_distance
+from i3dmm.preprocess.cube import outside_share
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -119,12 +120,12 @@ def landmark_residual_mm(model_landmarks: np.ndarray, mean_mm: np.ndarray, mm_pe
 
 def qa_table(rows: list[dict]) -> pd.DataFrame:
     """The QA table: one row per scan, columns scan, residual_mm, residual_ok, watertight,
-    vertices, ..."""
+    ..., inside_cube, outside_share (of the surface, :mod:`i3dmm.preprocess.cube`), vertices."""
     import pandas as pd
 
     cols = ["scan", "split", "residual_mm", "residual_ok", "watertight", "winding_consistent"]
     cols += ["volume_ok"]
-    cols += ["inside_cube", "vertices"]
+    cols += ["inside_cube", "outside_share", "vertices"]
     df = pd.DataFrame(rows)
     missing = [c for c in cols if c not in df.columns]
     if missing:
@@ -146,6 +147,7 @@ def head_row(
         "winding_consistent": bool(mesh.is_winding_consistent),
         "volume_ok": bool(mesh.is_watertight and mesh.volume > 0),
         "inside_cube": bool(np.abs(mesh.vertices).max() <= 1.0),
+        "outside_share": round(outside_share(mesh.vertices, mesh.faces), 5),
         "vertices": int(len(mesh.vertices)),
     }
 
@@ -216,19 +218,28 @@ def run_qa_status(
     missing: list[str],
     steps: list[list[tuple[str, PathLike, PathLike]]],
     out: PathLike,
+    failures: list[dict | None] | None = None,
 ):
     """The preprocessing status table (scan, split, status, step, error) -> TSV.
 
     ``missing`` the scan sheet's message per scan ("" when its files exist); ``steps`` per
     scan its steps in order as (name, output, log): the first step without output is where
-    the scan stands, with the error its log records (:func:`i3dmm.io.read_failure`).
+    the scan stands, with the error its log records (:func:`i3dmm.io.read_failure`);
+    ``failures`` per scan its current failure record (:mod:`i3dmm.preprocess.failures`) or
+    None: a scan with one failed at the record's step (it is left out of the run).
     """
     import pandas as pd
 
     rows = []
-    for scan, split, gone, chain in zip(scans, splits, missing, steps, strict=True):
+    failures = failures or [None] * len(scans)
+    for scan, split, gone, chain, record in zip(
+        scans, splits, missing, steps, failures, strict=True
+    ):
         if gone:
             rows.append(status_row(scan, split, [("inputs", False, str(ScanError(scan, gone)))]))
+            continue
+        if record is not None:
+            rows.append(status_row(scan, split, [(record["step"], False, record["error"])]))
             continue
         found = [(n, os.path.exists(o), io.read_failure(lg)) for n, o, lg in chain]
         rows.append(status_row(scan, split, found))

@@ -37,6 +37,18 @@ def test_textured_quad_gives_the_exact_texels_at_their_centres():
     np.testing.assert_allclose(per_corner, expected, atol=1e-6)
 
 
+def test_texture_coordinates_outside_the_unit_square_wrap():
+    rng = np.random.default_rng(3)
+    tex = rng.integers(0, 256, (5, 7, 3), dtype=np.uint8)
+    uv = rng.random((50, 2))
+    inside = bilinear_sample(tex, uv)
+    for shift in ([1.0, 0.0], [-2.0, 3.0], [0.0, -1.0]):
+        np.testing.assert_allclose(bilinear_sample(tex, uv + shift), inside, atol=1e-5)
+    # the texel centres of the first and last columns, one period away
+    u = np.array([[0.5 / 7 + 1.0, 0.5], [-0.5 / 7, 0.5]])
+    np.testing.assert_allclose(bilinear_sample(tex, u), tex[[2, 2], [0, 6]] / 255.0, atol=1e-6)
+
+
 def test_faces_without_texture_take_the_vertex_colours():
     ftc = QUAD[QUAD_FACES][..., :2].copy()
     ftc[1] = np.nan  # the second triangle is a patch

@@ -143,3 +143,72 @@ def test_test_heads_20_percent_larger_than_every_training_head_fit_the_cube(conf
         assert np.abs(normalise("t", head * 1.2, mpu)).max() <= 1.0
         with pytest.raises(ScanError, match="'t'.*unit cube.*cube_margin"):
             normalise("t", head * 1.3, mpu)
+
+
+def crown_open_cup():
+    """A surface of revolution open at both ends (y in [-100, 100]), radius 40 mm at the
+    bottom (the neck: 251 mm around) and 90 mm at the top (a crown the scanner did not see:
+    565 mm around, the longest opening)."""
+    v, f = revolution(lambda y: 65.0 + 0.25 * y, np.linspace(100.0, -100.0, 41), 48, False)
+    return v, f, np.full((len(v), 3), 100, np.uint8)
+
+
+def test_the_neck_is_the_opening_below_the_chin_not_the_longest():
+    from i3dmm.preprocess.closing import close_loops
+
+    v, f, c = crown_open_cup()
+    cfg = CloseConfig(max_hole_mm=600.0)
+    cv, cf, cc, necks, holes = close_loops("cup", v, f, c, cfg, chin_y=0.0)
+    assert necks == 1 and len(holes) == 1 and holes[0] > 500  # the crown filled as a hole
+    mesh = repair(cv, cf, cc)
+    assert mesh.is_watertight and mesh.volume > 0
+    assert mesh.vertices[:, 1].max() <= 100.0 + 1e-9  # no wall extruded from the crown
+    assert np.isclose(mesh.vertices[:, 1].min(), -100.5)  # the neck's wall and patch
+    frustum = np.pi * 200.0 / 3 * (40.0**2 + 40.0 * 90.0 + 90.0**2)
+    assert mesh.volume == pytest.approx(frustum, rel=0.02)
+    # the whole closing with the chin landmark (raw frame = canonical mm here)
+    from i3dmm.preprocess.closing import close_head_report
+
+    _, _, rep = close_head_report("cup", v, f, c, np.eye(4), 1000.0, cfg, chin=np.zeros(3))
+    assert rep.neck_openings == 1 and rep.self_intersecting_faces == 0
+
+
+def test_a_crown_opening_too_large_to_fill_names_the_scan_and_the_place():
+    from i3dmm.preprocess.closing import close_loops
+
+    v, f, c = crown_open_cup()
+    with pytest.raises(ScanError, match=r"'cup'.*hole of 5\d\d mm perimeter.*\+100 mm above the "
+                       r"chin.*not the neck.*max_hole_mm = 250"):  # fmt: skip
+        close_loops("cup", v, f, c, CloseConfig(), chin_y=0.0)
+
+
+def test_a_test_head_larger_than_the_cube_is_kept_with_its_outside_share():
+    from i3dmm.preprocess.closing import close_head_report
+
+    v, f = head_mesh()
+    c = np.full((len(v), 3), 200, np.uint8)
+    cv, cf, cc = crop_head("h", v, f, c, HEAD_FACE, CropConfig())
+    M = rigid(np.eye(3), [0.0, 0.0, -20.0])
+    reach = float(np.abs(close_head("h", cv, cf, cc, M, 400.0, CloseConfig())[0].vertices).max())
+    mpu = 400.0 * reach / 1.01  # the head reaches 1% beyond the cube
+    with pytest.raises(ScanError, match="'h'.*unit cube"):  # a training head must fit
+        close_head_report("h", cv, cf, cc, M, mpu, CloseConfig())
+    # its flat neck patch is the lowest point: all of it leaves the cube
+    loose = CloseConfig(max_outside_share=0.2)
+    mesh, _, rep = close_head_report("h", cv, cf, cc, M, mpu, loose, test_scan=True)
+    assert np.abs(mesh.vertices).max() == pytest.approx(1.01)
+    assert 0 < rep.outside_share < 0.2 and "outside the cube" in rep.summary()
+    strict = CloseConfig(max_outside_share=rep.outside_share / 2)
+    with pytest.raises(ScanError, match=r"'h': \d+\.\d% of the head's surface lies outside"):
+        close_head_report("h", cv, cf, cc, M, mpu, strict, test_scan=True)
+
+
+def test_samples_outside_the_cube_are_left_out():
+    from i3dmm.sampling.scan import inside_cube
+
+    points = np.array([[0.0, 0.0, 0.0], [0.0, 1.2, 0.0], [-0.9, 0.5, 0.99]], np.float32)
+    samples = {"points": points, "sdf": np.arange(3.0), "landmarks": np.zeros((16, 3))}
+    kept, dropped = inside_cube(samples)
+    assert (
+        dropped == 1 and kept["sdf"].tolist() == [0.0, 2.0] and kept["landmarks"].shape == (16, 3)
+    )

@@ -142,7 +142,7 @@ def test_keep_going_completes_the_good_scans_and_reports_the_bad(tmp_path):
     io.write_json(tmp_path / "data/scans/mirror/landmarks.json", doc)
     gone = dict(mirror, scan="gone", mesh="scans/gone/mesh.ply", landmarks=mirror["landmarks"])
     add_rows(tmp_path, [mirror, gone])
-    assert planned_jobs(tmp_path)["missing_input"] == 1  # the DAG builds
+    assert "missing_input" not in planned_jobs(tmp_path)  # the DAG builds, 'gone' left out
 
     out = snakemake(tmp_path, "--keep-going", *TARGETS, check=False)
     assert out.returncode != 0
@@ -150,7 +150,7 @@ def test_keep_going_completes_the_good_scans_and_reports_the_bad(tmp_path):
         assert (tmp_path / f"results/preprocessed/{scan}/head.ply").exists()
         assert (tmp_path / f"results/qa/preprocess/{scan}.png").exists()
     gone_error = "scan 'gone': mesh file 'data/scans/gone/mesh.ply'"
-    assert gone_error in (tmp_path / "logs/missing/gone.log").read_text()
+    assert not (tmp_path / "logs/missing/gone.log").exists()  # known before any job ran
     mirror_error = "scan 'mirror': face landmark order looks mirrored"
     assert mirror_error in (tmp_path / "logs/landmarks/mirror.log").read_text()
     status = pd.read_csv(tmp_path / "results/qa/preprocess_status.tsv", sep="\t").set_index("scan")
@@ -164,3 +164,54 @@ def test_keep_going_completes_the_good_scans_and_reports_the_bad(tmp_path):
     log = out.stdout + out.stderr  # Snakemake's own log lists the failed scans and why
     assert f"preprocessing of scan 'gone' failed in inputs: {gone_error}" in log
     assert "preprocessing of scan 'mirror' failed in lift_landmarks: " + mirror_error in log
+
+
+def test_a_failed_training_scan_is_left_out_and_comes_back_once_fixed(tmp_path):
+    """A training scan whose landmarks are in the wrong units: `align_all` and the
+    preprocessing complete for the others, the status table says why it is out, the next
+    plan is empty, and once its file is fixed it comes back by itself."""
+    make_project(tmp_path, BASE)
+    row, _ = write_scan(tmp_path / "data", "x0", 1, "train", seed=5, units="m")
+    lm_path = tmp_path / "data/scans/x0/landmarks.json"
+    good = io.read_json(lm_path)
+    io.write_json(lm_path, dict(good, units="mm"))
+    add_rows(tmp_path, [row])
+    snakemake(tmp_path, "align_all")  # completes: x0 is left out of the alignment
+    summary = io.read_json(tmp_path / "results/align/summary.json")
+    assert summary["scans"] == ["a0", "a1", "b0"]
+    record = io.read_json(tmp_path / "results/failed/x0.json")
+    assert record["step"] == "lift_landmarks" and "wrong 'units'" in record["error"]
+    snakemake(tmp_path, *TARGETS)
+    status = pd.read_csv(tmp_path / "results/qa/preprocess_status.tsv", sep="\t").set_index("scan")
+    assert (status.loc[["a0", "a1", "b0", "t0"], "status"] == "ok").all()
+    assert status.loc["x0", "status"] == "failed" and status.loc["x0", "step"] == "lift_landmarks"
+    assert "scan 'x0'" in status.loc["x0", "error"] and "wrong 'units'" in status.loc["x0", "error"]
+    assert planned_jobs(tmp_path) == {}  # the plan stays the same while x0 is broken
+    io.write_json(lm_path, good)  # fixed: x0 comes back in
+    jobs = planned_jobs(tmp_path)
+    assert jobs["lift_landmarks"] == 1 and jobs["crop"] == 1 and jobs["align"] == 1
+    snakemake(tmp_path, *TARGETS)
+    assert io.read_json(tmp_path / "results/align/summary.json")["scans"] == [
+        "a0",
+        "a1",
+        "b0",
+        "x0",
+    ]
+    assert not (tmp_path / "results/failed/x0.json").exists()
+
+
+def test_failed_training_scans_stop_the_alignment_when_configured(tmp_path):
+    make_project(tmp_path, BASE[:3])
+    row, _ = write_scan(tmp_path / "data", "x0", 1, "train", seed=5, units="m")
+    lm_path = tmp_path / "data/scans/x0/landmarks.json"
+    io.write_json(lm_path, dict(io.read_json(lm_path), units="mm"))
+    add_rows(tmp_path, [row])
+    stop = tmp_path / "config" / "stop.yaml"
+    stop.write_text("preprocess: {failed_training_scans: stop}\n")
+    out = snakemake(tmp_path, "align_all", "--configfile", str(stop), check=False)
+    assert out.returncode != 0 and not (tmp_path / "results/align/summary.json").exists()
+    assert "wrong 'units'" in io.read_json(tmp_path / "results/failed/x0.json")["error"]
+    assert planned_jobs(tmp_path, "align_all", "--configfile", str(stop))["lift_landmarks"] == 1
+    # the default (exclude) leaves it out: the alignment of the others completes
+    snakemake(tmp_path, "align_all")
+    assert io.read_json(tmp_path / "results/align/summary.json")["scans"] == ["a0", "a1", "b0"]

@@ -12,7 +12,7 @@ from i3dmm.contract import SCAN_ID
 from i3dmm.io import SHEET_COLUMNS, read_sheet
 from i3dmm.io.paths import ResultPaths
 from i3dmm.provenance import code_version as library_code_version
-from i3dmm.settings import stage_configs
+from i3dmm.settings import check_ablation_variants, stage_configs
 
 validate(config, schema="../schemas/config.schema.yaml")
 
@@ -27,6 +27,7 @@ def stage_config(name):
 # Every stage section checked in depth (unknown keys, types, ranges) by its frozen dataclass
 # at parse time, defaults filled in (i3dmm.settings).
 STAGE_CONFIGS = stage_configs(config)
+check_ablation_variants(config)
 
 # Every result path that more than one place uses (i3dmm.io.paths).
 RESULTS = ResultPaths()
@@ -64,9 +65,8 @@ def load_sheet(path):
 
 
 SHEET = load_sheet(config["scans"])
-ALL_SCANS = list(SHEET["scan"])
-TRAIN_SCANS = list(SHEET.loc[SHEET["split"] == "train", "scan"])
-TEST_SCANS = list(SHEET.loc[SHEET["split"] == "test", "scan"])
+# Every scan of the sheet; ALL/TRAIN/TEST_SCANS (failures.smk) leave out the failed ones.
+SHEET_SCANS = list(SHEET["scan"])
 
 
 wildcard_constraints:
@@ -121,4 +121,4 @@ def align_record(wildcards):
 def train_scan_table():
     """The training scans' names (a param, so adding a test scan does not retrain)."""
     cols = ["scan", "subject", "expression", "hairstyle"]
-    return SHEET.loc[SHEET["split"] == "train", cols].to_dict("records")
+    return SHEET.loc[TRAIN_SCANS, cols].to_dict("records")

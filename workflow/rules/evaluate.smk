@@ -138,6 +138,7 @@ rule tables:
             scan=TEST_SCANS,
             method=eval_methods(),
         ),
+        transforms=expand(HEAD_TRANSFORM, scan=TEST_SCANS),
     output:
         csv=report(
             RESULTS.reconstruction,
@@ -167,6 +168,7 @@ rule tables:
     params:
         code=code_version("tables"),
         fscore_mm=fscore_thresholds_mm(),
+        failed=failed_scan_list(),
     script:
         "../scripts/tables.py"
 

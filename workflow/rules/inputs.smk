@@ -25,6 +25,15 @@ def eval_methods():
     return methods
 
 
+def failed_scan_list():
+    """The scans left out of this run: scan, split, step, error (listed beside the tables)."""
+    return [
+        {"scan": s, "split": SHEET.loc[s, "split"], **FAILED[s]}
+        for s in SHEET_SCANS
+        if s in FAILED
+    ]
+
+
 def fscore_thresholds_mm():
     """The F-score thresholds (mm) of the table's three F-score columns."""
     ev = STAGE_CONFIGS["evaluate"]

@@ -40,6 +40,9 @@ rule lift_landmarks:
     params:
         code=code_version("lift_landmarks"),
         cfg=stage_config("landmarks"),
+        failure=failure_record,
+        raw=raw_files,
+        exclude=exclude_on_failure,
     script:
         "../scripts/lift_landmarks.py"
 
@@ -62,6 +65,9 @@ rule crop:
     params:
         code=code_version("crop"),
         cfg=preprocess_cfg("crop"),
+        failure=failure_record,
+        raw=raw_files,
+        exclude=exclude_on_failure,
     script:
         "../scripts/crop.py"
 
@@ -69,10 +75,10 @@ rule crop:
 rule align:
     """Pairwise Procrustes + synchronisation of the training scans, refined by ICP on the face."""
     input:
-        landmarks=expand(LIFTED, scan=TRAIN_SCANS),
-        cropped=expand(CROPPED, scan=TRAIN_SCANS),
+        landmarks=expand(LIFTED, scan=ALIGN_SCANS),
+        cropped=expand(CROPPED, scan=ALIGN_SCANS),
     output:
-        records=[update(ALIGN_RECORD.format(scan=s)) for s in TRAIN_SCANS],
+        records=[update(ALIGN_RECORD.format(scan=s)) for s in ALIGN_SCANS],
         summary=ALIGN_SUMMARY,
         patches=RESULTS.align_patches,
     log:
@@ -83,7 +89,7 @@ rule align:
         CONDA_ENV
     params:
         code=code_version("align"),
-        scans=TRAIN_SCANS,
+        scans=ALIGN_SCANS,
         cfg=preprocess_cfg("align"),
     script:
         "../scripts/align.py"
@@ -109,6 +115,9 @@ rule register:
     params:
         code=code_version("register"),
         cfg=preprocess_cfg("align"),
+        failure=failure_record,
+        raw=raw_files,
+        exclude=exclude_on_failure,
     script:
         "../scripts/register.py"
 
@@ -141,6 +150,10 @@ rule close:
     params:
         code=code_version("close"),
         cfg=preprocess_cfg("close"),
+        failure=failure_record,
+        raw=raw_files,
+        exclude=exclude_on_failure,
+        test=lambda wc: SHEET.loc[wc.scan, "split"] == "test",
     script:
         "../scripts/close.py"
 

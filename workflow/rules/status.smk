@@ -8,7 +8,7 @@ PREPROCESS_STATUS = RESULTS.preprocess_status
 
 def preprocess_steps(scan):
     """A scan's preprocessing steps in order: (rule name, output, log), the scan filled in."""
-    align = rules.align if scan in TRAIN_SCANS else rules.register
+    align = rules.align if SHEET.loc[scan, "split"] == "train" else rules.register
     steps = [
         (rules.lift_landmarks, LIFTED),
         (rules.crop, CROPPED),
@@ -30,14 +30,16 @@ def preprocess_status():
 
     from i3dmm.preprocess.qa import run_qa_status
 
-    if not ALL_SCANS:
+    if not SHEET_SCANS:
         return
+    failed = failed_scans()  # this run's failures recorded too
     table = run_qa_status(
-        ALL_SCANS,
-        [SHEET.loc[s, "split"] for s in ALL_SCANS],
-        [SHEET.loc[s, "missing"] for s in ALL_SCANS],
-        [preprocess_steps(s) for s in ALL_SCANS],
+        SHEET_SCANS,
+        [SHEET.loc[s, "split"] for s in SHEET_SCANS],
+        [SHEET.loc[s, "missing"] for s in SHEET_SCANS],
+        [preprocess_steps(s) for s in SHEET_SCANS],
         PREPROCESS_STATUS,
+        [failed.get(s) for s in SHEET_SCANS],
     )
     failed = table[table["status"] == "failed"]
     done = int((table["status"] == "ok").sum())
