@@ -52,10 +52,22 @@ def main() -> None:
             row = io.read_sheet(root / "scans.tsv").loc[s]
             nverts.append(len(io.load_mesh(row.mesh, s).vertices))
             t = time.perf_counter()
-            run_lift(s, row.mesh, row.landmarks, LandmarkConfig(), root / f"lm/{s}.json")
+            run_lift(
+                scan=s,
+                mesh_path=row.mesh,
+                landmarks_path=row.landmarks,
+                cfg=LandmarkConfig(),
+                out=root / f"lm/{s}.json",
+            )
             times["lift"].append(time.perf_counter() - t)
             t = time.perf_counter()
-            run_crop(s, row.mesh, root / f"lm/{s}.json", pre.crop, root / f"crop/{s}.ply")
+            run_crop(
+                scan=s,
+                mesh_path=row.mesh,
+                lifted_path=root / f"lm/{s}.json",
+                cfg=pre.crop,
+                out=root / f"crop/{s}.ply",
+            )
             times["crop"].append(time.perf_counter() - t)
             lm, _ = read_lifted(s, root / f"lm/{s}.json")
             tr = io.read_json(root / f"truth/{s}.json")
@@ -63,27 +75,27 @@ def main() -> None:
             errors.append(np.linalg.norm(lm[:8] - true[:8], axis=1))
         t = time.perf_counter()
         run_align(
-            scans,
-            [root / f"lm/{s}.json" for s in scans],
-            [root / f"crop/{s}.ply" for s in scans],
-            pre.align,
-            [root / f"align/{s}.json" for s in scans],
-            root / "align/summary.json",
-            root / "align/patches.npz",
+            scans=scans,
+            lifted_paths=[root / f"lm/{s}.json" for s in scans],
+            cropped_paths=[root / f"crop/{s}.ply" for s in scans],
+            cfg=pre.align,
+            outs=[root / f"align/{s}.json" for s in scans],
+            summary_out=root / "align/summary.json",
+            patches_out=root / "align/patches.npz",
         )
         t_align = time.perf_counter() - t
         for s in scans:
             t = time.perf_counter()
             d = root / "pre" / s
             run_close(
-                s,
-                root / f"crop/{s}.ply",
-                root / f"lm/{s}.json",
-                root / f"align/{s}.json",
-                pre.close,
-                d / "head.ply",
-                d / "transform.json",
-                d / "landmarks.json",
+                scan=s,
+                cropped_path=root / f"crop/{s}.ply",
+                lifted_path=root / f"lm/{s}.json",
+                align_path=root / f"align/{s}.json",
+                cfg=pre.close,
+                out_head=d / "head.ply",
+                out_transform=d / "transform.json",
+                out_landmarks=d / "landmarks.json",
             )
             times["close"].append(time.perf_counter() - t)
     print(f"scans: {len(scans)}, raw vertices: {min(nverts)}-{max(nverts)}")

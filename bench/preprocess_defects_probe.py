@@ -92,8 +92,20 @@ def run_case(root: Path, case: str) -> list[str]:
     lines, ok = [], []
     for s, row in sheet.iterrows():
         try:
-            run_lift(s, row.mesh, row.landmarks, LandmarkConfig(), out / f"lm/{s}.json")
-            run_crop(s, row.mesh, out / f"lm/{s}.json", cfg.crop, out / f"crop/{s}.ply")
+            run_lift(
+                scan=s,
+                mesh_path=row.mesh,
+                landmarks_path=row.landmarks,
+                cfg=LandmarkConfig(),
+                out=out / f"lm/{s}.json",
+            )
+            run_crop(
+                scan=s,
+                mesh_path=row.mesh,
+                lifted_path=out / f"lm/{s}.json",
+                cfg=cfg.crop,
+                out=out / f"crop/{s}.ply",
+            )
             ok.append(s)
         except Exception as exc:  # report, do not stop: the point is the list of failures
             lines.append(f"{case} {s}: lift/crop FAILED {type(exc).__name__}: {exc}")
@@ -106,9 +118,16 @@ def run_case(root: Path, case: str) -> list[str]:
     for s in ok:
         pre = out / "pre" / s
         try:
-            args = (out / f"crop/{s}.ply", out / f"lm/{s}.json", out / f"align/{s}.json")
-            outs = (pre / "head.ply", pre / "transform.json", pre / "landmarks.json")
-            run_close(s, *args, cfg.close, *outs)
+            run_close(
+                scan=s,
+                cropped_path=out / f"crop/{s}.ply",
+                lifted_path=out / f"lm/{s}.json",
+                align_path=out / f"align/{s}.json",
+                cfg=cfg.close,
+                out_head=pre / "head.ply",
+                out_transform=pre / "transform.json",
+                out_landmarks=pre / "landmarks.json",
+            )
             lines.append(f"{case} {s}: {check_head(src, out, s, sheet.loc[s, 'mesh'])}")
         except Exception as exc:
             tb = traceback.format_exc().strip().splitlines()[-3:]

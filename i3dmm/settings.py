@@ -18,8 +18,8 @@ def stage_classes() -> dict[str, type]:
     from i3dmm.inference.extract import ExtractConfig
     from i3dmm.inference.fit import FitConfig
     from i3dmm.model.networks import ModelConfig
+    from i3dmm.preprocess.config import PreprocessConfig
     from i3dmm.preprocess.landmarks import LandmarkConfig
-    from i3dmm.preprocess.steps import PreprocessConfig
     from i3dmm.sampling import SamplingConfig
     from i3dmm.synthetic.generator import SynthConfig
     from i3dmm.train.config import TrainConfig

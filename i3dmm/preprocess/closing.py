@@ -251,9 +251,9 @@ def close_loops(
         raise ScanError(scan, f"cannot close holes: {exc}") from exc
     if not loops:
         return v, f, c, 0, []
-    is_neck = neck_loops(v, loops, cfg, chin_y)
+    is_neck = neck_loops(v, loops, cfg.max_hole_mm, cfg.neck_band_mm, chin_y)
     holes = [lp for lp, neck in zip(loops, is_neck, strict=True) if not neck]
-    check_hole_sizes(scan, v, holes, cfg, chin_y)
+    check_hole_sizes(scan, v, holes, cfg.max_hole_mm, chin_y)
     y0 = v[:, 1].min() - cfg.patch_drop_mm
     new_v, new_f, new_c = [v], [f], [c]
     n = len(v)

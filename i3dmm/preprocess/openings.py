@@ -8,14 +8,9 @@ the place.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from i3dmm.contract import ScanError
-
-if TYPE_CHECKING:
-    from i3dmm.preprocess.closing import CloseConfig
 
 __all__ = ["loop_centre", "neck_loops", "check_hole_sizes"]
 
@@ -30,13 +25,17 @@ def loop_centre(v: np.ndarray, loop: np.ndarray) -> np.ndarray:
 
 
 def neck_loops(
-    v: np.ndarray, loops: list[np.ndarray], cfg: CloseConfig, chin_y: float | None = None
+    v: np.ndarray,
+    loops: list[np.ndarray],
+    max_hole_mm: float,
+    neck_band_mm: float,
+    chin_y: float | None = None,
 ) -> list[bool]:
     """Which boundary loops are neck openings, by position: with ``chin_y`` (the chin's height
     in the head's frame, y up, mm) only loops whose centre (:func:`loop_centre`) lies below the
     chin qualify (an opening on the crown or the face is a hole, however long); of those, the
-    longest, and every one longer than ``cfg.max_hole_mm`` that reaches within
-    ``cfg.neck_band_mm`` of the lowest vertex (a crop through a collar or a hair strand leaves
+    longest, and every one longer than ``max_hole_mm`` that reaches within
+    ``neck_band_mm`` of the lowest vertex (a crop through a collar or a hair strand leaves
     several openings at the bottom). Without ``chin_y`` every loop qualifies."""
     lengths = [np.linalg.norm(v[lp] - v[np.roll(lp, -1)], axis=1).sum() for lp in loops]
     below = [chin_y is None or loop_centre(v, lp)[1] < chin_y for lp in loops]
@@ -45,22 +44,19 @@ def neck_loops(
     longest = max(candidates, key=lambda i: lengths[i]) if candidates else -1
     return [
         below[i]
-        and (
-            i == longest
-            or (lengths[i] > cfg.max_hole_mm and v[lp, 1].min() <= low + cfg.neck_band_mm)
-        )
+        and (i == longest or (lengths[i] > max_hole_mm and v[lp, 1].min() <= low + neck_band_mm))
         for i, lp in enumerate(loops)
     ]
 
 
 def check_hole_sizes(
-    scan: str, v: np.ndarray, holes: list[np.ndarray], cfg: CloseConfig, chin_y: float | None
+    scan: str, v: np.ndarray, holes: list[np.ndarray], max_hole_mm: float, chin_y: float | None
 ) -> None:
     """Raise :class:`ScanError` naming the scan and the place of the first hole (a boundary loop
-    that is not a neck opening) longer than ``cfg.max_hole_mm``."""
+    that is not a neck opening) longer than ``max_hole_mm``."""
     for lp in holes:
         perimeter = float(np.linalg.norm(v[lp] - v[np.roll(lp, -1)], axis=1).sum())
-        if perimeter <= cfg.max_hole_mm:
+        if perimeter <= max_hole_mm:
             continue
         centre = loop_centre(v, lp)
         where = "" if chin_y is None else f", {centre[1] - chin_y:+.0f} mm above the chin"
@@ -69,6 +65,6 @@ def check_hole_sizes(
             f"hole of {perimeter:.0f} mm perimeter around {np.round(centre, 1).tolist()} "
             f"(canonical mm, y up{where}): not the neck (the neck opening is the one below "
             "the chin) and larger than preprocess.close.max_hole_mm = "
-            f"{cfg.max_hole_mm:g}: a part of the head the scanner did not see; raise "
+            f"{max_hole_mm:g}: a part of the head the scanner did not see; raise "
             "max_hole_mm to fill it or complete the scan",
         )

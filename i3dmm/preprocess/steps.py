@@ -3,17 +3,16 @@
 Each ``run_*`` function is what one workflow rule does: read its inputs through
 :mod:`i3dmm.io`, call the pure functions of :mod:`i3dmm.preprocess.landmarks`,
 :mod:`i3dmm.preprocess.crop`, :mod:`i3dmm.preprocess.align` and :mod:`i3dmm.preprocess.closing`,
-and write its outputs. Stage configuration is
-:class:`PreprocessConfig` (section ``preprocess``) and
-:class:`i3dmm.preprocess.landmarks.LandmarkConfig` (section ``landmarks``).
+and write its outputs. Stage configuration is :class:`i3dmm.preprocess.config.PreprocessConfig`
+(section ``preprocess``) and :class:`i3dmm.preprocess.landmarks.LandmarkConfig` (``landmarks``).
 """
 
 from __future__ import annotations
 
 import logging
 import os
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Literal
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -36,10 +35,12 @@ from i3dmm.preprocess.align import (
     register_face,
 )
 from i3dmm.preprocess.closing import CloseConfig, close_head_report
+from i3dmm.preprocess.config import PreprocessConfig
 from i3dmm.preprocess.crop import CropConfig, below_chin, crop_bust
 from i3dmm.preprocess.icp import FacePatch, refine_register, rigid_face_patch
 from i3dmm.preprocess.landmarks import LandmarkConfig, detect_face_2d, lift_landmarks
-from i3dmm.preprocess.qa import QAConfig
+
+__all__ = ["PreprocessConfig", "run_lift", "run_crop", "run_align", "run_register", "run_close"]
 
 if TYPE_CHECKING:
     import trimesh
@@ -48,21 +49,7 @@ log = logging.getLogger(__name__)
 PathLike = str | os.PathLike
 
 
-@dataclass(frozen=True)
-class PreprocessConfig:
-    """Config section ``preprocess``: one sub-section per step."""
-
-    crop: CropConfig = field(default_factory=CropConfig)
-    align: AlignConfig = field(default_factory=AlignConfig)
-    close: CloseConfig = field(default_factory=CloseConfig)
-    qa: QAConfig = field(default_factory=QAConfig)
-    #: A training scan whose preprocessing fails: ``exclude`` leaves it out of alignment and
-    #: training (listed in results/qa/preprocess_status.tsv; it comes back once its files or
-    #: the failed step's settings change), ``stop`` keeps it in, so its failure stops them.
-    failed_training_scans: Literal["exclude", "stop"] = "exclude"
-
-
-def run_lift(scan: str, mesh_path: PathLike, landmarks_path: PathLike, cfg: LandmarkConfig, out):
+def run_lift(*, scan: str, mesh_path: PathLike, landmarks_path: PathLike, cfg: LandmarkConfig, out):
     """Raw mesh + landmarks JSON -> ``results/landmarks/{scan}.json`` (16 landmarks, mm)."""
     raw = io.read_raw_landmarks(scan, landmarks_path)
     mesh = io.load_mesh(mesh_path, scan)
@@ -125,6 +112,7 @@ def load_crop_input(
 
 
 def run_crop(
+    *,
     scan: str,
     mesh_path: PathLike,
     lifted_path: PathLike,
@@ -246,6 +234,7 @@ def _without_failed(scans, lifted_paths, cropped_paths, outs):
 
 
 def run_align(
+    *,
     scans: list[str],
     lifted_paths: list[PathLike],
     cropped_paths: list[PathLike],
@@ -259,8 +248,7 @@ def run_align(
 
     Each per-scan output is rewritten with its previous content when the new transform is
     within ``cfg.tol_mm`` / ``cfg.tol_deg`` of it (so Snakemake's checksums see no change).
-    The summary holds the mean face, the dataset scale and residuals.
-    """
+    The summary holds the mean face, the dataset scale and residuals."""
     if not (len(scans) == len(lifted_paths) == len(cropped_paths) == len(outs)):
         raise ValueError("scans, lifted_paths, cropped_paths and outs must have equal lengths")
     scans, lifted_paths, cropped_paths, outs = _without_failed(
@@ -308,6 +296,7 @@ def run_align(
 
 
 def run_register(
+    *,
     scan: str,
     lifted_path: PathLike,
     cropped_path: PathLike,
@@ -338,6 +327,7 @@ def run_register(
 
 
 def run_close(
+    *,
     scan: str,
     cropped_path: PathLike,
     lifted_path: PathLike,
@@ -350,10 +340,9 @@ def run_close(
     out_texture: PathLike | None = None,
     test_scan: bool = False,
 ):
-    """Cropped head + alignment -> watertight normalised head, transform, model landmarks;
-    with ``cropped_texture`` and ``out_texture`` also the head's texture file (the crop's
-    texture coordinates carried onto the head's faces; the patches have none). A
-    ``test_scan`` may leave the cube up to ``cfg.max_outside_share`` of its surface."""
+    """Cropped head + alignment -> watertight normalised head, transform, model landmarks,
+    and with ``cropped_texture``, ``out_texture`` the head's texture file (the crop's texture
+    coordinates on its faces); a ``test_scan`` may leave the cube (``max_outside_share``)."""
     mesh = io.load_mesh(cropped_path, scan)
     rec = io.read_json(align_path)
     colors = vertex_colors(mesh, grey=GREY)

@@ -95,18 +95,18 @@ def test_textured_scan_samples_keep_the_texture_detail(tmp_path):
     checker_scan(tmp_path)
     cfg = PreprocessConfig()
     run_lift(
-        "c",
-        tmp_path / "mesh.obj",
-        tmp_path / "landmarks.json",
-        LandmarkConfig(),
-        tmp_path / "lm.json",
+        scan="c",
+        mesh_path=tmp_path / "mesh.obj",
+        landmarks_path=tmp_path / "landmarks.json",
+        cfg=LandmarkConfig(),
+        out=tmp_path / "lm.json",
     )
     run_crop(
-        "c",
-        tmp_path / "mesh.obj",
-        tmp_path / "lm.json",
-        cfg.crop,
-        tmp_path / "crop.ply",
+        scan="c",
+        mesh_path=tmp_path / "mesh.obj",
+        lifted_path=tmp_path / "lm.json",
+        cfg=cfg.crop,
+        out=tmp_path / "crop.ply",
         out_texture=tmp_path / "crop_texture.npz",
     )
     M = np.eye(4)
@@ -114,14 +114,14 @@ def test_textured_scan_samples_keep_the_texture_detail(tmp_path):
     io.write_json(tmp_path / "align.json", {"scan": "c", "matrix": M, "mm_per_unit": 250.0})
     out = {k: tmp_path / f"{k}.{e}" for k, e in (("head", "ply"), ("tf", "json"), ("lm16", "json"))}
     run_close(
-        "c",
-        tmp_path / "crop.ply",
-        tmp_path / "lm.json",
-        tmp_path / "align.json",
-        cfg.close,
-        out["head"],
-        out["tf"],
-        out["lm16"],
+        scan="c",
+        cropped_path=tmp_path / "crop.ply",
+        lifted_path=tmp_path / "lm.json",
+        align_path=tmp_path / "align.json",
+        cfg=cfg.close,
+        out_head=out["head"],
+        out_transform=out["tf"],
+        out_landmarks=out["lm16"],
         cropped_texture=tmp_path / "crop_texture.npz",
         out_texture=tmp_path / "texture.npz",
     )

@@ -129,30 +129,42 @@ def test_paper_frame_puts_generator_faces_at_the_official_size(tmp_path):
     src = synth_dataset(False)
     rows = sheet(src)
     for s, row in rows.iterrows():
-        run_lift(s, row.mesh, row.landmarks, LandmarkConfig(), tmp_path / f"lm/{s}.json")
-        run_crop(s, row.mesh, tmp_path / f"lm/{s}.json", _crop(), tmp_path / f"crop/{s}.ply")
+        run_lift(
+            scan=s,
+            mesh_path=row.mesh,
+            landmarks_path=row.landmarks,
+            cfg=LandmarkConfig(),
+            out=tmp_path / f"lm/{s}.json",
+        )
+        run_crop(
+            scan=s,
+            mesh_path=row.mesh,
+            lifted_path=tmp_path / f"lm/{s}.json",
+            cfg=_crop(),
+            out=tmp_path / f"crop/{s}.ply",
+        )
     scans = list(rows.index)
     summary = run_align(
-        scans,
-        [tmp_path / f"lm/{s}.json" for s in scans],
-        [tmp_path / f"crop/{s}.ply" for s in scans],
-        cfg,
-        [tmp_path / f"align/{s}.json" for s in scans],
-        tmp_path / "align/summary.json",
-        tmp_path / "align/patches.npz",
+        scans=scans,
+        lifted_paths=[tmp_path / f"lm/{s}.json" for s in scans],
+        cropped_paths=[tmp_path / f"crop/{s}.ply" for s in scans],
+        cfg=cfg,
+        outs=[tmp_path / f"align/{s}.json" for s in scans],
+        summary_out=tmp_path / "align/summary.json",
+        patches_out=tmp_path / "align/patches.npz",
     )
     assert 250.0 <= summary["mm_per_unit"] <= 290.0
     for s in scans:
         pre = tmp_path / "pre" / s
         run_close(
-            s,
-            tmp_path / f"crop/{s}.ply",
-            tmp_path / f"lm/{s}.json",
-            tmp_path / f"align/{s}.json",
-            CloseConfig(),
-            pre / "head.ply",
-            pre / "transform.json",
-            pre / "landmarks.json",
+            scan=s,
+            cropped_path=tmp_path / f"crop/{s}.ply",
+            lifted_path=tmp_path / f"lm/{s}.json",
+            align_path=tmp_path / f"align/{s}.json",
+            cfg=CloseConfig(),
+            out_head=pre / "head.ply",
+            out_transform=pre / "transform.json",
+            out_landmarks=pre / "landmarks.json",
         )
         span = eye_span(io.read_landmarks(pre / "landmarks.json"))
         assert span == pytest.approx(OFFICIAL_EYE_SPAN_UNITS, abs=0.01)

@@ -151,24 +151,24 @@ def test_registered_scan_matches_its_sibling_within_half_a_degree(tmp_path):
     held, sibling = "s01_neutral_cap1", "s01_neutral_short"
     train = [s for s in rows.index if rows.loc[s, "split"] == "train" and s != held]
     run_align(
-        train,
-        [out / f"lm/{s}.json" for s in train],
-        [out / f"crop/{s}.ply" for s in train],
-        AlignConfig(),
-        [tmp_path / f"{s}.json" for s in train],
-        tmp_path / "summary.json",
-        tmp_path / "patches.npz",
+        scans=train,
+        lifted_paths=[out / f"lm/{s}.json" for s in train],
+        cropped_paths=[out / f"crop/{s}.ply" for s in train],
+        cfg=AlignConfig(),
+        outs=[tmp_path / f"{s}.json" for s in train],
+        summary_out=tmp_path / "summary.json",
+        patches_out=tmp_path / "patches.npz",
     )
     errors = {}
     for refine in ("none", "icp"):
         run_register(
-            held,
-            out / f"lm/{held}.json",
-            out / f"crop/{held}.ply",
-            tmp_path / "summary.json",
-            tmp_path / "patches.npz",
-            AlignConfig(refine=refine, tol_mm=0.0, tol_deg=0.0),
-            tmp_path / f"{held}.json",
+            scan=held,
+            lifted_path=out / f"lm/{held}.json",
+            cropped_path=out / f"crop/{held}.ply",
+            summary_path=tmp_path / "summary.json",
+            patches_path=tmp_path / "patches.npz",
+            cfg=AlignConfig(refine=refine, tol_mm=0.0, tol_deg=0.0),
+            out=tmp_path / f"{held}.json",
         )
         at, pose_h = truth(src, held)
         _, pose_s = truth(src, sibling)

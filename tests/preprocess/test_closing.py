@@ -127,10 +127,11 @@ def test_head_that_does_not_fit_the_cube_is_an_error():
 def test_test_heads_20_percent_larger_than_every_training_head_fit_the_cube(config):
 
     from i3dmm.config import load_yaml
-    from i3dmm.preprocess.align import dataset_scale
+    from i3dmm.preprocess.align import AlignConfig, dataset_scale
     from i3dmm.settings import stage_configs
 
-    cfg = stage_configs(load_yaml(ROOT / "config" / config))["preprocess"].align
+    margin = stage_configs(load_yaml(ROOT / "config" / config))["preprocess"].align.cube_margin
+    cfg = AlignConfig(cube_margin=margin)
     v, f = head_mesh()
     v = v - v.mean(axis=0)
     for reach in (150.0, 181.0, 203.7):  # the largest training head's max |coordinate| (mm)

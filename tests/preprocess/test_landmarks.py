@@ -152,7 +152,13 @@ def test_bad_landmark_files_name_the_scan(tmp_path, change, message):
     doc.update(change)
     mesh_path, lm_path = write_scan(tmp_path, doc, sphere)
     with pytest.raises(ScanError, match=f"'bad'.*{message}"):
-        run_lift("bad", mesh_path, lm_path, LandmarkConfig(), tmp_path / "out.json")
+        run_lift(
+            scan="bad",
+            mesh_path=mesh_path,
+            landmarks_path=lm_path,
+            cfg=LandmarkConfig(),
+            out=tmp_path / "out.json",
+        )
 
 
 def test_run_lift_writes_the_contract(tmp_path):
@@ -160,7 +166,13 @@ def test_run_lift_writes_the_contract(tmp_path):
     pts = face_points_on(sphere)
     doc = {"units": "mm", "face_3d": pts.tolist(), "ears_3d": {"left": None, "right": None}}
     mesh_path, lm_path = write_scan(tmp_path, doc, sphere)
-    run_lift("ok", mesh_path, lm_path, LandmarkConfig(), tmp_path / "out.json")
+    run_lift(
+        scan="ok",
+        mesh_path=mesh_path,
+        landmarks_path=lm_path,
+        cfg=LandmarkConfig(),
+        out=tmp_path / "out.json",
+    )
     out = io.read_json(tmp_path / "out.json")
     assert out["scan"] == "ok" and out["units"] == "mm" and len(out["names"]) == 16
     assert out["landmarks"][8] == [None] * 3  # covered ears: null (NaN) rows
@@ -229,7 +241,13 @@ def test_unreadable_empty_and_textureless_meshes_name_the_scan(tmp_path):
     for name, (data, message) in cases.items():
         (tmp_path / name).write_bytes(data)
         with pytest.raises(ScanError, match=f"'{name[:-4]}'.*({message})"):
-            run_lift(name[:-4], tmp_path / name, tmp_path / "lm.json", LandmarkConfig(), "x")
+            run_lift(
+                scan=name[:-4],
+                mesh_path=tmp_path / name,
+                landmarks_path=tmp_path / "lm.json",
+                cfg=LandmarkConfig(),
+                out="x",
+            )
     obj = tmp_path / "tex.obj"
     (tmp_path / "tex.mtl").write_text("newmtl m\nmap_Kd missing.png\n")
     obj.write_text(
@@ -237,7 +255,13 @@ def test_unreadable_empty_and_textureless_meshes_name_the_scan(tmp_path):
         "usemtl m\nf 1/1 2/2 3/3\n"
     )
     with pytest.raises(ScanError, match="'tex'.*texture image.*does not exist"):
-        run_lift("tex", obj, tmp_path / "lm.json", LandmarkConfig(), tmp_path / "out.json")
+        run_lift(
+            scan="tex",
+            mesh_path=obj,
+            landmarks_path=tmp_path / "lm.json",
+            cfg=LandmarkConfig(),
+            out=tmp_path / "out.json",
+        )
 
 
 MIRRORED = [3, 2, 1, 0, 4, 6, 5, 7]  # the contract's order with the subject's left/right swapped

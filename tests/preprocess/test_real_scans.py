@@ -116,31 +116,44 @@ def run_chain(scan: str, mesh_path, lm_path, out: Path) -> dict:
         times[name] = round(time.perf_counter() - t, 2)
         t = time.perf_counter()
 
-    run_lift(scan, mesh_path, lm_path, LandmarkConfig(), out / "lm.json")
+    run_lift(
+        scan=scan,
+        mesh_path=mesh_path,
+        landmarks_path=lm_path,
+        cfg=LandmarkConfig(),
+        out=out / "lm.json",
+    )
     tick("lift")
-    run_crop(scan, mesh_path, out / "lm.json", cfg.crop, out / "crop.ply", out / "crop_texture.npz")
+    run_crop(
+        scan=scan,
+        mesh_path=mesh_path,
+        lifted_path=out / "lm.json",
+        cfg=cfg.crop,
+        out=out / "crop.ply",
+        out_texture=out / "crop_texture.npz",
+    )
     tick("crop")
     run_register(
-        scan,
-        out / "lm.json",
-        out / "crop.ply",
-        train / "align/summary.json",
-        train / "align/patches.npz",
-        cfg.align,
-        out / "align.json",
+        scan=scan,
+        lifted_path=out / "lm.json",
+        cropped_path=out / "crop.ply",
+        summary_path=train / "align/summary.json",
+        patches_path=train / "align/patches.npz",
+        cfg=cfg.align,
+        out=out / "align.json",
     )
     tick("register")
     run_close(
-        scan,
-        out / "crop.ply",
-        out / "lm.json",
-        out / "align.json",
-        cfg.close,
-        out / "head.ply",
-        out / "transform.json",
-        out / "landmarks.json",
-        out / "crop_texture.npz",
-        out / "texture.npz",
+        scan=scan,
+        cropped_path=out / "crop.ply",
+        lifted_path=out / "lm.json",
+        align_path=out / "align.json",
+        cfg=cfg.close,
+        out_head=out / "head.ply",
+        out_transform=out / "transform.json",
+        out_landmarks=out / "landmarks.json",
+        cropped_texture=out / "crop_texture.npz",
+        out_texture=out / "texture.npz",
     )
     tick("close")
     run_sample(

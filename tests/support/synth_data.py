@@ -60,31 +60,43 @@ def preprocessed(noise: bool = True) -> Path:
     sheet = io.read_sheet(src / "scans.tsv")
     cfg = PreprocessConfig()
     for s, row in sheet.iterrows():
-        run_lift(s, row.mesh, row.landmarks, LandmarkConfig(), out / f"lm/{s}.json")
-        run_crop(s, row.mesh, out / f"lm/{s}.json", cfg.crop, out / f"crop/{s}.ply")
+        run_lift(
+            scan=s,
+            mesh_path=row.mesh,
+            landmarks_path=row.landmarks,
+            cfg=LandmarkConfig(),
+            out=out / f"lm/{s}.json",
+        )
+        run_crop(
+            scan=s,
+            mesh_path=row.mesh,
+            lifted_path=out / f"lm/{s}.json",
+            cfg=cfg.crop,
+            out=out / f"crop/{s}.ply",
+        )
     train = [s for s in sheet.index if sheet.loc[s, "split"] == "train"]
     align_folder(out, train, cfg.align)
     for s in sheet.index:
         if s not in train:
             run_register(
-                s,
-                out / f"lm/{s}.json",
-                out / f"crop/{s}.ply",
-                out / "align/summary.json",
-                out / "align/patches.npz",
-                cfg.align,
-                out / f"align/{s}.json",
+                scan=s,
+                lifted_path=out / f"lm/{s}.json",
+                cropped_path=out / f"crop/{s}.ply",
+                summary_path=out / "align/summary.json",
+                patches_path=out / "align/patches.npz",
+                cfg=cfg.align,
+                out=out / f"align/{s}.json",
             )
         pre = out / "pre" / s
         run_close(
-            s,
-            out / f"crop/{s}.ply",
-            out / f"lm/{s}.json",
-            out / f"align/{s}.json",
-            cfg.close,
-            pre / "head.ply",
-            pre / "transform.json",
-            pre / "landmarks.json",
+            scan=s,
+            cropped_path=out / f"crop/{s}.ply",
+            lifted_path=out / f"lm/{s}.json",
+            align_path=out / f"align/{s}.json",
+            cfg=cfg.close,
+            out_head=pre / "head.ply",
+            out_transform=pre / "transform.json",
+            out_landmarks=pre / "landmarks.json",
         )
     return out
 
@@ -108,11 +120,11 @@ def align_folder(out: Path, scans: list[str], cfg) -> dict:
     from i3dmm.preprocess.steps import run_align
 
     return run_align(
-        scans,
-        [out / f"lm/{s}.json" for s in scans],
-        [out / f"crop/{s}.ply" for s in scans],
-        cfg,
-        [out / f"align/{s}.json" for s in scans],
-        out / "align/summary.json",
-        out / "align/patches.npz",
+        scans=scans,
+        lifted_paths=[out / f"lm/{s}.json" for s in scans],
+        cropped_paths=[out / f"crop/{s}.ply" for s in scans],
+        cfg=cfg,
+        outs=[out / f"align/{s}.json" for s in scans],
+        summary_out=out / "align/summary.json",
+        patches_out=out / "align/patches.npz",
     )

@@ -8,11 +8,11 @@ from i3dmm.preprocess.steps import run_align
 log = setup_logging(snakemake.log[0], "align")
 cfg = from_mapping(AlignConfig, snakemake.params.cfg, prefix="preprocess.align.")
 run_align(
-    list(snakemake.params.scans),
-    list(snakemake.input.landmarks),
-    list(snakemake.input.cropped),
-    cfg,
-    list(snakemake.output.records),
-    snakemake.output.summary,
-    snakemake.output.patches,
+    scans=list(snakemake.params.scans),
+    lifted_paths=list(snakemake.input.landmarks),
+    cropped_paths=list(snakemake.input.cropped),
+    cfg=cfg,
+    outs=list(snakemake.output.records),
+    summary_out=snakemake.output.summary,
+    patches_out=snakemake.output.patches,
 )

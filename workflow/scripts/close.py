@@ -17,14 +17,14 @@ if failed_upstream(list(snakemake.input)):
     raise ScanError(scan, f"failed before closing (failure record {p.failure}): left out")
 with recording_failure(p.failure, scan, "close", p.raw, {"cfg": p.cfg, "code": p.code}):
     run_close(
-        scan,
-        snakemake.input.cropped,
-        snakemake.input.landmarks,
-        snakemake.input.align,
-        cfg,
-        snakemake.output.head,
-        snakemake.output.transform,
-        snakemake.output.landmarks,
+        scan=scan,
+        cropped_path=snakemake.input.cropped,
+        lifted_path=snakemake.input.landmarks,
+        align_path=snakemake.input.align,
+        cfg=cfg,
+        out_head=snakemake.output.head,
+        out_transform=snakemake.output.transform,
+        out_landmarks=snakemake.output.landmarks,
         cropped_texture=snakemake.input.cropped_texture,
         out_texture=snakemake.output.texture,
         test_scan=bool(p.test),

@@ -20,10 +20,10 @@ if failed_upstream([snakemake.input.landmarks]):
 else:
     with recording_failure(p.failure, scan, "crop", p.raw, {"cfg": p.cfg, "code": p.code}, outputs):
         run_crop(
-            scan,
-            snakemake.input.mesh,
-            snakemake.input.landmarks,
-            cfg,
-            snakemake.output[0],
+            scan=scan,
+            mesh_path=snakemake.input.mesh,
+            lifted_path=snakemake.input.landmarks,
+            cfg=cfg,
+            out=snakemake.output[0],
             out_texture=snakemake.output.texture,
         )

@@ -17,4 +17,10 @@ outputs = list(snakemake.output) if p.exclude else []
 with recording_failure(
     p.failure, scan, "lift_landmarks", p.raw, {"cfg": p.cfg, "code": p.code}, outputs
 ):
-    run_lift(scan, snakemake.input.mesh, snakemake.input.landmarks, cfg, snakemake.output[0])
+    run_lift(
+        scan=scan,
+        mesh_path=snakemake.input.mesh,
+        landmarks_path=snakemake.input.landmarks,
+        cfg=cfg,
+        out=snakemake.output[0],
+    )

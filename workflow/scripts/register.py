@@ -14,11 +14,11 @@ cfg = from_mapping(AlignConfig, p.cfg, prefix="preprocess.align.")
 scan = snakemake.wildcards.scan
 with recording_failure(p.failure, scan, "register", p.raw, {"cfg": p.cfg, "code": p.code}):
     run_register(
-        scan,
-        snakemake.input.landmarks,
-        snakemake.input.cropped,
-        snakemake.input.summary,
-        snakemake.input.patches,
-        cfg,
-        snakemake.output[0],
+        scan=scan,
+        lifted_path=snakemake.input.landmarks,
+        cropped_path=snakemake.input.cropped,
+        summary_path=snakemake.input.summary,
+        patches_path=snakemake.input.patches,
+        cfg=cfg,
+        out=snakemake.output[0],
     )
