@@ -256,6 +256,18 @@ fit:
   # bf16 autocast for the network passes where the device has native bf16 (as training's auto).
   autocast: true
   seed: 0
+  # Staying where the model was trained (ours; 0 = off, as the paper and the official code).
+  # code_bound: each part of the codes (geo_id, geo_ex, geo_h, col_id, col_h) projected onto
+  # this ball after every step (training keeps its rows in train.code_bound). prior: weight of
+  # a Gaussian of the trained latent tables (per table the rows' mean and covariance, plus
+  # prior_floor x their mean variance on the diagonal), prior x Mahalanobis^2 / length, for
+  # each code. landmark: weight of the mean distance (model units) of the scan's landmarks,
+  # mapped to the reference, from where training maps its scans' landmarks (a departure from
+  # the paper, whose fit has no landmark term; needs a model that stores its landmarks).
+  code_bound: 0.0
+  prior: 0.0
+  prior_floor: 0.01
+  landmark: 0.0
 
 # Mesh extraction: coarse-to-fine marching cubes (i3dmm.extract).
 extract:

@@ -69,6 +69,21 @@ class FitConfig:
     autocast: bool = True
     #: Seed of the sample draws, the "normal" start and the restart perturbations.
     seed: int = 0
+    #: Ours (0 = off, as the paper and official code): after every step each part of the codes
+    #: (geo_id, geo_ex, geo_h, col_id, col_h) is projected onto the ball of this radius, the
+    #: bound training keeps every table row in (train.code_bound).
+    code_bound: float = 0.0
+    #: Ours (0 = off): weight of a Gaussian prior from the trained latent tables, added for
+    #: each code as prior x (z - mean)^T cov^-1 (z - mean) / D (i3dmm.model.prior.CodePrior;
+    #: per table the rows' mean and covariance, block diagonal) ...
+    prior: float = 0.0
+    #: ... whose covariance gets prior_floor x the rows' mean variance on its diagonal: leaving
+    #: the span of the trained rows costs 1 / prior_floor times more than moving within it.
+    prior_floor: float = 0.01
+    #: Ours, a departure from the paper (0 = off): weight of a landmark term, the mean distance
+    #: (model units) of the scan's visible landmarks, mapped to the reference, from where the
+    #: training scans' landmarks land there on average (needs a model that stores them).
+    landmark: float = 0.0
 
     def check(self) -> None:
         if self.iterations < 1 or self.samples_per_step < 1 or self.eval_samples < 1:
@@ -77,6 +92,10 @@ class FitConfig:
             raise ValueError("fit.lr must be > 0, fit.lr_decay in (0, 1], lr_decay_at in [0, 1]")
         if self.restarts < 1 or self.restart_std < 0 or self.init_std < 0:
             raise ValueError("fit.restarts must be >= 1, fit.restart_std and init_std >= 0")
+        if self.code_bound < 0 or self.prior < 0 or self.landmark < 0:
+            raise ValueError("fit.code_bound, fit.prior and fit.landmark must be >= 0")
+        if not self.prior_floor > 0:
+            raise ValueError(f"fit.prior_floor must be > 0, got {self.prior_floor}")
 
 
 @dataclass(frozen=True)
@@ -145,27 +164,31 @@ def fit_inputs(model, points, sdf, rgb, z_geo_init, z_col_init, device: torch.de
     return samples, z_geo_init.cpu(), z_col_init.cpu()
 
 
-def _objective(model, weights, data: FitSamples, cfg: FitConfig, code_loss, dev):
-    """objective(idx, zg, zc) -> (loss, terms): the fitting loss (+ ``code_loss``) on the
-    samples ``idx``."""
+def _objective(model, weights, data: FitSamples, cfg: FitConfig, code_losses, dev):
+    """objective(idx, zg, zc) -> (loss, terms): the fitting loss (+ each of ``code_losses``,
+    name -> f(z_geo, z_col), logged under its name) on the samples ``idx``."""
 
     def objective(idx, zg, zc):
         x, s, c = data.x[idx], data.sdf[idx], data.rgb[idx]
         loss, terms = _loss(model, weights, x, s, c, zg, zc, cfg.autocast, dev)
-        if code_loss is not None:
-            extra = code_loss(zg, zc)
+        for name, fn in code_losses.items():
+            extra = fn(zg, zc)
             loss = loss + extra
-            terms = dict(terms, code=extra.detach(), total=loss.detach())
+            terms = dict(terms, **{name: extra.detach()}, total=loss.detach())
         return loss, terms
 
     return objective
 
 
-def fit_once(objective, zg0, zc0, n: int, cfg: FitConfig, gen, dev, label: int = 0):
+def fit_once(objective, zg0, zc0, n: int, cfg: FitConfig, gen, dev, label: int = 0, project=None):
     """One Adam run from codes zg0 (D_geo,), zc0 (D_col,) over samples 0..n-1 ->
-    (z_geo, z_col, per-iteration terms); each iteration draws ``samples_per_step`` indices."""
+    (z_geo, z_col, per-iteration terms); each iteration draws ``samples_per_step`` indices.
+    ``project(zg, zc)``, if given, constrains the codes in place after the start and every
+    step."""
     zg = zg0.clone().to(dev).requires_grad_(True)
     zc = zc0.clone().to(dev).requires_grad_(True)
+    if project is not None:
+        project(zg, zc)
     opts = [torch.optim.Adam([zg], lr=cfg.lr), torch.optim.Adam([zc], lr=cfg.lr)]
     decay_step = int(round(cfg.lr_decay_at * cfg.iterations))
     per_step = min(cfg.samples_per_step, n)
@@ -181,6 +204,8 @@ def fit_once(objective, zg0, zc0, n: int, cfg: FitConfig, gen, dev, label: int =
         loss.backward()
         for opt in opts:
             opt.step()
+        if project is not None:
+            project(zg, zc)
         history.append({k: float(v) for k, v in terms.items()})
         if it % 50 == 0 or it == cfg.iterations - 1:
             log.info("restart %d iteration %d loss %.5f", label, it, history[-1]["total"])
@@ -198,22 +223,30 @@ def fit_latents(
     weights: LossWeights,
     device: str = "cpu",
     code_loss: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
+    code_losses: dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] | None = None,
 ) -> FitResult:
     """Optimise one scan's codes with the network frozen.
 
     ``points`` (N, 3) model frame, ``sdf`` (N,), ``rgb`` (N, 3) in [0, 1] (a scan's samples),
     ``z_geo_init`` (D_geo,), ``z_col_init`` (D_col,) the start. ``code_loss(z_geo, z_col) ->
     scalar`` (1-D codes), if given, is added to the loss (e.g. the hairstyle regulariser of
-    face completion, :func:`i3dmm.apps.completion.hairstyle_regularizer`). With several restarts
+    face completion, :func:`i3dmm.apps.completion.hairstyle_regularizer`), as is each of
+    ``code_losses`` (name -> the same kind of function, logged under its name; the terms of
+    :func:`i3dmm.inference.fit_terms.code_terms`). ``cfg.code_bound`` > 0 projects each part of
+    the codes (the model's table sizes) onto that ball after every step. With several restarts
     the one with the lowest loss on ``eval_samples`` fixed samples is kept.
     Returns a :class:`FitResult` with codes on the CPU.
     """
+    from i3dmm.inference.fit_terms import part_projection
+
     dev = torch.device(device)
     data, zg0, zc0 = fit_inputs(model, points, sdf, rgb, z_geo_init, z_col_init, dev)
     model = model.to(dev).eval()
     for p in model.parameters():
         p.requires_grad_(False)
-    objective = _objective(model, weights, data, cfg, code_loss, dev)
+    losses = dict(code_losses or {}) | ({"code": code_loss} if code_loss is not None else {})
+    objective = _objective(model, weights, data, cfg, losses, dev)
+    project = part_projection(model.cfg, cfg.code_bound) if cfg.code_bound > 0 else None
     gen = torch.Generator().manual_seed(cfg.seed)
     eval_idx = torch.randperm(len(data), generator=gen)[: cfg.eval_samples].to(dev)
     start = time.perf_counter()
@@ -222,7 +255,7 @@ def fit_latents(
         noise_g = torch.randn(zg0.shape, generator=gen) * cfg.restart_std * (r > 0)
         noise_c = torch.randn(zc0.shape, generator=gen) * cfg.restart_std * (r > 0)
         zg, zc, history = fit_once(objective, zg0 + noise_g, zc0 + noise_c, len(data), cfg, gen,
-                                   dev, r)  # fmt: skip
+                                   dev, r, project)  # fmt: skip
         if cfg.restarts == 1:  # nothing to compare: skip the extra pass
             final = history[-1]["total"]
         else:
@@ -258,17 +291,23 @@ def fit_start(ckpt, samples: dict, cfg: FitConfig, weights: LossWeights, device:
 def fit_checkpoint(ckpt, samples: dict[str, np.ndarray], cfg: FitConfig, device: str = "cpu"):
     """Fit a trained model (:class:`i3dmm.model.checkpoint.Checkpoint`) to one scan's samples.
 
-    ``samples`` holds ``points`` (N, 3), ``sdf`` (N,), ``rgb`` (N, 3) (a samples npz). Starts
-    at :func:`fit_start`; the loss weights are the ones the model was trained with.
+    ``samples`` holds ``points`` (N, 3), ``sdf`` (N,), ``rgb`` (N, 3) (a samples npz; and
+    ``landmarks`` (16, 3) for ``cfg.landmark``). Starts at :func:`fit_start`; the loss weights
+    are the ones the model was trained with; ``cfg.prior`` and ``cfg.landmark`` add the terms
+    of :func:`i3dmm.inference.fit_terms.code_terms`.
     Returns a :class:`FitResult`.
     """
     for key in ("points", "sdf", "rgb"):
         if key not in samples:
             raise ValueError(f"samples lack {key!r}")
+    from i3dmm.inference.fit_terms import code_terms
+
     weights = ckpt.loss_weights()
     z_geo, z_col = fit_start(ckpt, samples, cfg, weights, device)
     points, sdf, rgb = samples["points"], samples["sdf"], samples["rgb"]
-    return fit_latents(ckpt.model, points, sdf, rgb, z_geo, z_col, cfg, weights, device=device)
+    terms = code_terms(ckpt, samples.get("landmarks"), cfg, device)
+    return fit_latents(ckpt.model, points, sdf, rgb, z_geo, z_col, cfg, weights, device=device,
+                       code_losses=terms)  # fmt: skip
 
 
 def hairstyle_starts(ckpt, z_geo: torch.Tensor, z_col: torch.Tensor) -> list:

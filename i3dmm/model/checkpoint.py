@@ -141,7 +141,8 @@ class Checkpoint:
 
     ``latents`` holds the trained tables, ``ear_points`` (n_scans, 2, 3), ``index`` maps sheet
     names to rows, ``config`` = {"model": ..., "train": ...} as trained, ``history`` the
-    per-epoch losses.
+    per-epoch losses, ``landmarks`` (n_scans, 16, 3) the training scans' landmarks (NaN rows for
+    covered ears; None in models trained before they were stored).
     """
 
     model: I3DMM
@@ -151,6 +152,7 @@ class Checkpoint:
     ear_points: torch.Tensor
     history: list[dict]
     epoch: int
+    landmarks: torch.Tensor | None = None
 
     def codes(self, scans: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """Trained codes of training scans: z_geo (B, Dg), z_col (B, Dc)."""
@@ -166,6 +168,19 @@ class Checkpoint:
         """Mean over the training scans of their codes: z_geo (Dg,), z_col (Dc,)."""
         z_geo, z_col = self.codes(list(self.index.scans))
         return z_geo.mean(0), z_col.mean(0)
+
+    def reference_landmarks(self) -> torch.Tensor:
+        """Where the training scans' landmarks land in the reference, on average: (16, 3)
+        (:func:`i3dmm.model.prior.reference_landmarks`). ValueError without ``landmarks``."""
+        from i3dmm.model.prior import reference_landmarks
+
+        if self.landmarks is None:
+            raise ValueError(
+                "the model stores no training landmarks (trained before they were stored): "
+                "retrain it, or fit without the landmark term (fit.landmark: 0)"
+            )
+        z_geo, _ = self.codes(list(self.index.scans))
+        return reference_landmarks(self.model, z_geo, self.landmarks, self.ear_points)
 
 
 def load_checkpoint(path: str | os.PathLike, device: torch.device | str = "cpu") -> Checkpoint:
@@ -196,6 +211,7 @@ def load_checkpoint(path: str | os.PathLike, device: torch.device | str = "cpu")
         ear_points=data["ear_points"].to(device),
         history=data["history"],
         epoch=data["epoch"],
+        landmarks=data["landmarks"].to(device) if data.get("landmarks") is not None else None,
     )
     model.trained_clamp = ckpt.loss_weights().clamp
     return ckpt

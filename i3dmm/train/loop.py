@@ -276,6 +276,7 @@ def finish_run(run: TrainRun, out_dir: Path, resume_path: Path) -> float:
         ck = run.record(total_epochs(run.cfg))
         ck["ddp_max_weight_diff"] = diff
         ck["processes"] = run.dist.world
+        ck["landmarks"] = run.data.landmarks.cpu()  # rows: index.scans (for fitting's term)
         write_outputs(out_dir, ck)
         if resume_path.exists():
             resume_path.unlink()

@@ -188,3 +188,94 @@ def test_fit_start_normal_is_the_official_random_start_and_mean_the_training_mea
     torch.testing.assert_close(zg, zg2)  # seeded
     zg_mean, zc_mean = fit_start(ckpt, {}, FitConfig(init="mean"), LossWeights())
     torch.testing.assert_close(zg_mean, latents.codes(ckpt.index.ids(["a", "b"]))[0].mean(0))
+
+
+def _two_scan_checkpoint(model, train_codes):
+    """A checkpoint of 2 training subjects (neutral, short) whose geo_id/col_id rows are
+    ``train_codes`` (2, 2) and the other rows 0; landmarks on a small grid."""
+    import pandas as pd
+
+    from i3dmm.model.checkpoint import Checkpoint, LatentIndex
+    from i3dmm.model.latents import LatentTables
+
+    sheet = pd.DataFrame({"scan": ["a", "b"], "subject": ["s1", "s2"],
+                          "expression": ["neutral"] * 2, "hairstyle": ["short"] * 2,
+                          "split": ["train"] * 2})  # fmt: skip
+    latents = LatentTables(2, 1, 4, 3, TINY, seed=0)
+    with torch.no_grad():
+        for p in latents.parameters():
+            p.zero_()
+        latents.geo_id.weight.copy_(train_codes)
+        latents.col_id.weight.copy_(train_codes)
+    lms = torch.linspace(-0.4, 0.4, 48).reshape(1, 16, 3).repeat(2, 1, 1)
+    index = LatentIndex.from_sheet(sheet)
+    return Checkpoint(model, latents, index, {}, torch.zeros(2, 2, 3), [], 0, landmarks=lms)
+
+
+def test_code_bound_holds_after_fitting_and_binds():
+    model = I3DMM(TINY, seed=0)
+    x, s, c = samples_of(model, torch.full((6,), 1.5), torch.full((4,), -1.5))
+    w = LossWeights(deform=0.0, latent=0.0)
+    free = FitConfig(iterations=60, samples_per_step=256, lr=5e-2, autocast=False)
+    bounded = FitConfig(**{**free.__dict__, "code_bound": 0.5})
+    z0 = torch.zeros(6), torch.zeros(4)
+    a = fit_latents(model, x, s, c, *z0, free, w)
+    b = fit_latents(model, x, s, c, *z0, bounded, w)
+    parts = lambda z: z.reshape(-1, 2).norm(dim=1)  # noqa: E731  (parts of 2 entries each)
+    assert parts(a.z_geo).max() > 0.6  # unbounded, the fit goes beyond 0.5 ...
+    assert parts(b.z_geo).max() <= 0.5 + 1e-6 and parts(b.z_col).max() <= 0.5 + 1e-6  # ... not
+
+
+def test_prior_keeps_the_fit_near_the_training_codes():
+    from i3dmm.inference.fit import fit_checkpoint
+    from i3dmm.model.prior import span_share
+
+    model = I3DMM(TINY, seed=0)
+    train = torch.tensor([[0.3, 0.0], [-0.3, 0.0]])  # training codes vary along the 1st entry
+    ckpt = _two_scan_checkpoint(model, train)
+    target = torch.tensor([0.2, 0.8, 0.3, -0.2, 0.1, 0.4])
+    x, s, c = samples_of(model, target, torch.zeros(4))
+    data = {"points": x, "sdf": s, "rgb": c}
+    base = FitConfig(iterations=60, samples_per_step=256, lr=2e-2, autocast=False, init="mean")
+    free = fit_checkpoint(ckpt, data, base)
+    held = fit_checkpoint(ckpt, data, FitConfig(**{**base.__dict__, "prior": 0.01}))
+    assert "prior" in held.history[0] and "prior" not in free.history[0]
+    z_train = ckpt.codes(list(ckpt.index.scans))[0]
+    fits = torch.stack([free.z_geo, held.z_geo])
+    outside = span_share(fits, z_train).sqrt() * (fits - z_train.mean(0)).norm(dim=1)
+    assert outside[0] > 0.5 and outside[1] < 0.1 * outside[0]  # length outside the span
+    # the logged prior term is the known Mahalanobis value of the start (the mean: 0)
+    assert held.history[0]["prior"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_landmark_term_value_and_pull():
+    from i3dmm.inference.fit import fit_checkpoint
+
+    model = I3DMM(TINY, seed=0)
+    ckpt = _two_scan_checkpoint(model, torch.tensor([[0.3, 0.0], [-0.3, 0.0]]))
+    ref = ckpt.reference_landmarks()
+    x, s, c = samples_of(model, torch.zeros(6), torch.zeros(4), n=500)
+    lms = ckpt.landmarks[0].numpy() + 0.05  # the scan's landmarks, 0.05 off in x, y, z
+    lms[8:12] = float("nan")  # a covered ear is left out
+    data = {"points": x, "sdf": s, "rgb": c, "landmarks": lms}
+    cfg = FitConfig(iterations=40, samples_per_step=128, lr=2e-2, autocast=False,
+                    init="mean", landmark=2.0)  # fmt: skip
+    res = fit_checkpoint(ckpt, data, cfg)
+    zg0 = ckpt.mean_codes()[0]
+    with torch.no_grad():
+        lm = torch.as_tensor(lms)[~torch.isnan(torch.as_tensor(lms)).any(-1)]
+        keep = ~torch.isnan(torch.as_tensor(lms)).any(-1)
+        start = (lm + model.deform(lm, zg0) - ref[keep]).norm(dim=-1).mean()
+    assert res.history[0]["landmark"] == pytest.approx(2.0 * float(start), rel=1e-5)
+    assert res.history[-1]["landmark"] < res.history[0]["landmark"]
+    with pytest.raises(ValueError, match="landmarks"):
+        fit_checkpoint(ckpt, {"points": x, "sdf": s, "rgb": c}, cfg)
+    ckpt.landmarks = None
+    with pytest.raises(ValueError, match="stores no training landmarks"):
+        fit_checkpoint(ckpt, data, cfg)
+
+
+def test_fit_config_checks_the_new_switches():
+    for bad in ({"code_bound": -1.0}, {"prior": -0.1}, {"landmark": -1.0}, {"prior_floor": 0.0}):
+        with pytest.raises(ValueError, match="fit."):
+            from_mapping(FitConfig, bad)
