@@ -1,5 +1,8 @@
 """Correspondence evaluation: every test fit transferred to every other through the reference
-shape, scored against the generator's template truth (mm)."""
+shape, scored against the generator's template truth (mm): on the extracted fit vertices
+(:mod:`i3dmm.inference.correspond`, the supplementary's protocol) and on the raw scan vertices
+with their exact truth (:mod:`i3dmm.inference.raw_correspond`), each beside the rigid
+nearest-point baseline."""
 
 from __future__ import annotations
 
@@ -12,6 +15,7 @@ import pandas as pd
 from i3dmm.apps.common import AppsConfig, load_model, scan_inputs
 from i3dmm.geometry.regions import FaceRegion, face_mask
 from i3dmm.inference import correspond as cr
+from i3dmm.inference import raw_correspond as rc
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +85,51 @@ def correspondence_evaluation(
     return pd.DataFrame(rows), errors
 
 
+def raw_frame(model, z_geo, raw_model, raw_faces, template_points, landmarks_model,
+              mm_per_unit: float, cfg: AppsConfig) -> rc.RawFrame:  # fmt: skip
+    """One scan's raw vertices ``raw_model`` (R, 3) (model frame), ``raw_faces`` (T, 3) and
+    truth ``template_points`` (R, 3), mapped to the reference with ``z_geo``; the evaluated
+    region (``cfg.region``, from ``landmarks_model``) subsampled to ``cfg.max_points``."""
+    verts = np.asarray(raw_model, dtype=np.float64)
+    if len(template_points) != len(verts):
+        raise ValueError(
+            f"truth has {len(template_points)} template points for {len(verts)} raw vertices"
+        )
+    ok = np.isfinite(template_points).all(axis=1)
+    if cfg.region == "face":
+        ok &= face_mask(verts, landmarks_model, FaceRegion())
+    idx = np.flatnonzero(ok)
+    if len(idx) > cfg.max_points:
+        idx = np.random.default_rng(cfg.seed).choice(idx, cfg.max_points, replace=False)
+    mask = np.zeros(len(verts), bool)
+    mask[idx] = True
+    ref = cr.to_reference(model, z_geo, verts)
+    faces = np.asarray(raw_faces, dtype=np.int64)
+    return rc.RawFrame(verts, faces, ref, np.asarray(template_points, np.float64), mask,
+                       float(mm_per_unit))  # fmt: skip
+
+
+def raw_evaluation(frames: dict[str, rc.RawFrame], cfg: AppsConfig):
+    """Every raw scan matched to every other one (source != target) through the reference
+    and rigidly -> (table: source, target, method, mean/median/p90 mm, n; pooled errors per
+    method ``i3dmm``, ``no_deformation``, ``floor``)."""
+    rows, pooled = [], {"i3dmm": [], "no_deformation": [], "floor": []}
+    for a, fa in frames.items():
+        for b, fb in frames.items():
+            if a == b:
+                continue
+            for method, rigid in (("i3dmm", False), ("no_deformation", True)):
+                res = rc.raw_errors(fa, fb, cfg.max_template_gap_mm, rigid=rigid)
+                s = cr.error_summary(res["error"])
+                rows.append({"source": a, "target": b, "mean_mm": s["mean"],
+                             "median_mm": s["median"], "p90_mm": s["p90"], "n": s["n"],
+                             "method": method})  # fmt: skip
+                pooled[method].append(res["error"])
+            pooled["floor"].append(res["floor"])
+    cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in pooled.items()}
+    return pd.DataFrame(rows), cat
+
+
 def _frames(model, scans: dict[str, dict], cfg: AppsConfig) -> dict[str, cr.FitFrame]:
     from i3dmm import io
 
@@ -101,6 +150,25 @@ def _frames(model, scans: dict[str, dict], cfg: AppsConfig) -> dict[str, cr.FitF
     return frames
 
 
+def _raw_frames(model, scans: dict[str, dict], cfg: AppsConfig) -> dict[str, rc.RawFrame]:
+    from i3dmm import io
+
+    frames = {}
+    for scan, paths in scans.items():
+        s = scan_inputs(paths)
+        frames[scan] = raw_frame(
+            model,
+            s["codes"][0],
+            s["raw_model"],
+            np.asarray(s["raw"].faces),
+            io.read_npz(paths["truth"])["template_points"],
+            s["landmarks"],
+            float(s["transform"]["mm_per_unit"]),
+            cfg,
+        )
+    return frames
+
+
 def run_correspondence(
     model_path, scans: dict[str, dict], out_table, out_png, out_json, cfg: AppsConfig, device="cpu"
 ) -> dict:
@@ -108,16 +176,24 @@ def run_correspondence(
     ``transform``, ``landmarks`` (preprocessed), ``raw`` (raw mesh), ``truth`` (truth npz)).
     Writes the pair table, the error histogram and a summary; returns the summary. The table
     and summary also hold the same fits matched by nearest point in the normalised frame
-    (``method`` / key ``no_deformation``), the reference the deformation field must beat."""
+    (``method`` / key ``no_deformation``), the reference the deformation field must beat, and
+    the same two on the raw scan vertices against their exact truth (``points`` /
+    key ``raw_vertices``: ``i3dmm``, ``no_deformation`` and the vertex-matching ``floor``)."""
     from i3dmm import io
 
-    frames = _frames(load_model(model_path, device).model, scans, cfg)
+    model = load_model(model_path, device).model
+    frames = _frames(model, scans, cfg)
     table, errors = correspondence_evaluation(frames, cfg)
     # reference: the same fits matched by nearest point in the normalised frame (no DeformNet)
     plain = {k: dataclasses.replace(f, ref=f.verts) for k, f in frames.items()}
     base_table, base_errors = correspondence_evaluation(plain, cfg)
+    raw_table, raw = raw_evaluation(_raw_frames(model, scans, cfg), cfg)
     table = pd.concat(
-        [table.assign(method="i3dmm"), base_table.assign(method="no_deformation")],
+        [
+            table.assign(method="i3dmm", points="fit_vertices"),
+            base_table.assign(method="no_deformation", points="fit_vertices"),
+            raw_table.assign(points="raw_vertices"),
+        ],
         ignore_index=True,
     )
     io.write_table(out_table, table)
@@ -130,6 +206,7 @@ def run_correspondence(
         "cross": cr.error_summary(errors),
         "identity_mean_mm": float(diag["mean_mm"].mean()) if len(diag) else float("nan"),
         "no_deformation": cr.error_summary(base_errors),
+        "raw_vertices": {k: cr.error_summary(v) for k, v in raw.items()},
     }
     io.write_json(out_json, summary)
     log.info("correspondence errors: %s", summary)

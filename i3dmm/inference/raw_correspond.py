@@ -1,0 +1,108 @@
+"""Correspondence on raw scan vertices against their exact truth (ours; the supplementary
+evaluates fit vertices, :mod:`i3dmm.inference.correspond`).
+
+Every raw vertex of a synthetic scan knows its template point (the generator's truth, e.g. an
+ICT-FaceKit vertex id). A raw vertex ``p`` of scan A maps to the reference as
+``p + DeformNet(p, z_A)``; its predicted counterpart on scan B is the raw vertex of B whose
+reference point is nearest. The true counterpart is where A's template point lies on B: the
+closest point of B's mesh in template space, carried to B's frame with the same barycentric
+coordinates (exact up to B's triangles being flat). The error is the distance between the two
+in B's frame (mm). The same with the vertices' own positions instead of reference points is
+the rigid nearest-point baseline; the distance of the truth to B's nearest raw vertex is the
+floor that any vertex-to-vertex matching has. Raw vertices need no extraction, so training
+scans (their trained codes) and test fits are measured the same way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from i3dmm.geometry.nearest import as_points, nearest
+
+
+def closest_on_mesh(query: np.ndarray, verts: np.ndarray, faces: np.ndarray):
+    """Closest points of a triangle mesh: ``query`` (K, 3), ``verts`` (R, 3), ``faces`` (T, 3)
+    -> (triangle ids (K,), barycentric coordinates (K, 3), distances (K,))."""
+    import open3d as o3d
+
+    query, verts = as_points("query", query), as_points("verts", verts)
+    faces = np.asarray(faces, dtype=np.int64)
+    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
+        raise ValueError(f"faces must be a non-empty (T, 3) array, got {faces.shape}")
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(verts.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32))
+    )
+    ans = scene.compute_closest_points(o3d.core.Tensor(query.astype(np.float32)))
+    tri = ans["primitive_ids"].numpy().astype(np.int64)
+    uv = ans["primitive_uvs"].numpy().astype(np.float64)
+    bary = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
+    dist = np.linalg.norm(ans["points"].numpy().astype(np.float64) - query, axis=1)
+    return tri, bary, dist
+
+
+@dataclass(frozen=True)
+class RawFrame:
+    """One raw scan prepared for the evaluation: ``verts`` (R, 3) raw vertices (model frame),
+    ``faces`` (T, 3), ``ref`` (R, 3) their reference points, ``template`` (R, 3) their truth
+    (mm; NaN rows for vertices without one, e.g. debris), ``mask`` (R,) bool the source
+    vertices evaluated, ``mm_per_unit`` of the scan's frame."""
+
+    verts: np.ndarray
+    faces: np.ndarray
+    ref: np.ndarray
+    template: np.ndarray
+    mask: np.ndarray
+    mm_per_unit: float
+
+    def __post_init__(self):
+        n = len(self.verts)
+        for name in ("ref", "template"):
+            if np.asarray(getattr(self, name)).shape != (n, 3):
+                raise ValueError(f"RawFrame.{name} must be ({n}, 3)")
+        if np.asarray(self.mask).shape != (n,):
+            raise ValueError(f"RawFrame.mask must be ({n},)")
+        if not self.mm_per_unit > 0:
+            raise ValueError("RawFrame.mm_per_unit must be > 0")
+
+    def truth_faces(self) -> np.ndarray:
+        """The triangles whose three corners have a template point: (T', 3)."""
+        ok = np.isfinite(self.template).all(axis=1)
+        return np.asarray(self.faces)[ok[np.asarray(self.faces)].all(axis=1)]
+
+
+def true_counterparts(template: np.ndarray, target: RawFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Where template points (K, 3) (mm) lie on ``target``: (K, 3) model-frame points and (K,)
+    template-space distances (mm) from the target's truth surface (large: no counterpart)."""
+    faces = target.truth_faces()
+    if len(faces) == 0:
+        raise ValueError("the target has no triangle with template points on all corners")
+    tri, bary, gap = closest_on_mesh(template, target.template, faces)
+    points = np.einsum("kc,kcd->kd", bary, np.asarray(target.verts)[faces[tri]])
+    return points, gap
+
+
+def raw_errors(
+    source: RawFrame, target: RawFrame, max_template_gap_mm: float = 5.0, rigid: bool = False
+) -> dict[str, np.ndarray]:
+    """Errors (mm) of the masked raw vertices of ``source`` matched to ``target``'s raw
+    vertices through the reference (``rigid``: by their own positions, no deformation).
+
+    Returns ``error`` (K,) and ``floor`` (K,) (the truth's distance to the target's nearest
+    raw vertex), for the source vertices with a template point whose counterpart lies within
+    ``max_template_gap_mm`` of the target's truth surface."""
+    if max_template_gap_mm <= 0:
+        raise ValueError(f"max_template_gap_mm must be > 0, got {max_template_gap_mm}")
+    m = np.asarray(source.mask, bool) & np.isfinite(source.template).all(axis=1)
+    if not m.any():
+        return {"error": np.zeros(0), "floor": np.zeros(0)}
+    gt, gap = true_counterparts(source.template[m], target)
+    keep = gap <= max_template_gap_mm
+    query = (source.verts if rigid else source.ref)[m][keep]
+    pool = target.verts if rigid else target.ref
+    pred = nearest(query, pool)[1]
+    error = np.linalg.norm(np.asarray(target.verts)[pred] - gt[keep], axis=1)
+    floor = nearest(gt[keep], target.verts)[0]
+    return {"error": error * target.mm_per_unit, "floor": floor * target.mm_per_unit}
