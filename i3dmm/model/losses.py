@@ -34,6 +34,9 @@ class LossWeights:
     deform: float = 1e-4
     #: w_r, latent L2 regulariser (official ``CodeRegularizationLambda``).
     latent: float = 1e-4
+    #: Weight of the deformation-gradient term :func:`deformation_gradient_loss` (official
+    #: ``latentXYZGradientRegularizer``, 0 in the official specs.json; 0 = off).
+    deform_grad: float = 0.0
     #: t, symmetric SDF clamp (paper: 0.1).
     clamp: float = 0.1
 
@@ -59,6 +62,24 @@ def deformation_loss(delta: torch.Tensor) -> torch.Tensor:
     if delta.shape[-1] != 3:
         raise ValueError(f"delta must have shape (..., 3), got {tuple(delta.shape)}")
     return delta.norm(dim=-1).mean()
+
+
+def deformation_gradient_loss(x: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+    """Mean over points of |d(delta_x + delta_y + delta_z) / dx|_2: the official
+    ``latentXYZGradientRegularizer`` term (the gradient of the summed displacement components
+    with respect to the query point, i.e. the norm of J^T 1 for the Jacobian J = d delta / dx,
+    not its Frobenius norm).
+
+    ``x`` (..., 3) the query points (``requires_grad``), ``delta`` (..., 3) computed from them.
+    The gradient graph is kept (``create_graph``), so the term trains the network; the official
+    code computes it without, which makes its gradient zero there.
+    """
+    if delta.shape != x.shape or x.shape[-1] != 3:
+        raise ValueError(f"x {tuple(x.shape)} and delta {tuple(delta.shape)} must be (..., 3)")
+    if not x.requires_grad:
+        raise ValueError("x must require grad (set it before computing delta)")
+    (grad,) = torch.autograd.grad(delta.sum(), x, create_graph=True)
+    return (grad.square().sum(-1) + 1e-12).sqrt().mean()
 
 
 def latent_loss(z_geo: torch.Tensor, z_col: torch.Tensor) -> torch.Tensor:
@@ -134,6 +155,7 @@ def total_loss(
     landmarks_ref: torch.Tensor | None = None,
     latent_ramp: float = 1.0,
     latent_term: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] = latent_loss,
+    deform_grad: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The weighted sum of all terms and the dict of the unweighted, detached terms.
 
@@ -143,7 +165,8 @@ def total_loss(
     landmarks mapped to the reference or None (fitting: no landmark term), ``latent_ramp``
     multiplies w_r (the warm-up ramp), ``latent_term`` is the regulariser
     (:func:`latent_loss` in training, :func:`fit_latent_loss` in fitting).
-    Terms: ``sdf``, ``color``, ``deform``, ``latent``, ``landmark``, ``total``.
+    ``deform_grad`` the value of :func:`deformation_gradient_loss` or None (not computed).
+    Terms: ``sdf``, ``color``, ``deform``, ``latent``, ``landmark``, ``deform_grad``, ``total``.
     """
     terms = {
         "sdf": sdf_loss(sdf_pred, sdf_gt, weights.clamp),
@@ -160,6 +183,9 @@ def total_loss(
     if landmarks_ref is not None:
         terms["landmark"] = landmark_loss(landmarks_ref)
         total = total + weights.landmark * terms["landmark"]
+    if deform_grad is not None:
+        terms["deform_grad"] = deform_grad
+        total = total + weights.deform_grad * deform_grad
     terms = {k: v.detach() for k, v in terms.items()}
     terms["total"] = total.detach()
     return total, terms

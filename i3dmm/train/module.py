@@ -15,7 +15,12 @@ from torch import nn
 
 from i3dmm.contract import LEFT_EAR, RIGHT_EAR
 from i3dmm.model.latents import LatentTables
-from i3dmm.model.losses import LossWeights, fill_covered_ears, total_loss
+from i3dmm.model.losses import (
+    LossWeights,
+    deformation_gradient_loss,
+    fill_covered_ears,
+    total_loss,
+)
 from i3dmm.model.networks import I3DMM
 from i3dmm.train.config import TrainConfig
 
@@ -49,10 +54,15 @@ class TrainModule(nn.Module):
         """
         z_geo, z_col = self.latents.codes(dict(ids))
         points = batch["points"]
+        if weights.deform_grad > 0:  # the gradient term differentiates delta by the points
+            points = points.detach().requires_grad_(True)
         s = points.shape[1]
         lms = fill_covered_ears(batch["landmarks"], self.ear_points[batch["scan_rows"]])
         x = torch.cat([points, lms], dim=1)  # (B, S + 16, 3)
         delta = self.model.deform(x, z_geo)
+        grad_term = None
+        if weights.deform_grad > 0:  # official: on the S samples, not the landmarks
+            grad_term = deformation_gradient_loss(points, delta[:, :s])
         x_ref = x + delta
         sdf_gt = torch.cat([batch["sdf"], batch["sdf"].new_zeros(lms.shape[:2])], dim=1)
         lm_ref = x_ref[:, s:]
@@ -69,6 +79,7 @@ class TrainModule(nn.Module):
             z_col,
             landmarks_ref=lm_ref,
             latent_ramp=latent_ramp,
+            deform_grad=grad_term,
         )
 
 

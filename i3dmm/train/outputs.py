@@ -8,7 +8,7 @@ import pandas as pd
 
 from i3dmm import io
 
-LOSS_TERMS = ("total", "sdf", "color", "deform", "latent", "landmark")
+LOSS_TERMS = ("total", "sdf", "color", "deform", "latent", "landmark", "deform_grad")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -127,3 +127,58 @@ def test_fit_latent_loss_is_the_mean_square_of_each_code():
     assert total.item() == pytest.approx(0.01 * 0.5 * 14.0)
     with pytest.raises(ValueError, match="z_geo"):
         fit_latent_loss(torch.zeros(3), torch.zeros(1, 3))
+
+
+def test_deformation_gradient_loss_is_the_norm_of_the_summed_components_gradient():
+    from i3dmm.model.losses import deformation_gradient_loss
+
+    a = torch.tensor([[1.0, 2.0, 0.0], [0.0, -1.0, 3.0], [0.5, 0.0, 0.0]])
+    x = torch.randn(5, 7, 3, generator=torch.Generator().manual_seed(0), requires_grad=True)
+    delta = x @ a.T  # J = a everywhere: d(sum delta)/dx = a^T 1 = column sums (1.5, 1, 3)
+    expected = torch.tensor([1.5, 1.0, 3.0]).norm()
+    assert float(deformation_gradient_loss(x, delta)) == pytest.approx(float(expected), rel=1e-6)
+    x0 = torch.zeros(4, 3, requires_grad=True)
+    assert float(deformation_gradient_loss(x0, x0 * 0.0 + 1.0)) == pytest.approx(0.0, abs=1e-5)
+    with pytest.raises(ValueError, match="require grad"):
+        deformation_gradient_loss(x.detach(), delta.detach())
+
+
+def test_deformation_gradient_loss_trains_deformnet():
+    """Its gradient reaches DeformNet's weights (the official code's, computed without a graph,
+    does not) and matches a finite difference."""
+    from i3dmm.model.losses import deformation_gradient_loss
+    from i3dmm.model.networks import I3DMM
+    from tests.support.tiny_models import tiny_config
+
+    model = I3DMM(tiny_config(), seed=0).double()
+    gen = torch.Generator().manual_seed(1)
+    x0 = torch.rand(2, 50, 3, generator=gen, dtype=torch.float64) - 0.5
+    z = torch.randn(2, model.geo_dim, generator=gen, dtype=torch.float64) * 0.1
+
+    def term():
+        x = x0.clone().requires_grad_(True)
+        return deformation_gradient_loss(x, model.deform(x, z).double())
+
+    w = model.deform_net.hidden[0].v
+    model.zero_grad()
+    term().backward()
+    g = w.grad[0, 0].item()
+    assert abs(g) > 0
+    eps = 1e-6
+    with torch.no_grad():
+        w[0, 0] += eps
+    up = term().item()
+    with torch.no_grad():
+        w[0, 0] -= 2 * eps
+    down = term().item()
+    with torch.no_grad():
+        w[0, 0] += eps
+    assert g == pytest.approx((up - down) / (2 * eps), rel=1e-3)
+    # fp32 runs the fused CPU layers (their own backward): the same gradient
+    model32 = I3DMM(tiny_config(), seed=0)
+    x = x0.float().clone().requires_grad_(True)
+    deformation_gradient_loss(x, model32.deform(x, z.float())).backward()
+    model.zero_grad()
+    term().backward()
+    torch.testing.assert_close(model32.deform_net.hidden[0].v.grad, w.grad.float(), rtol=1e-3,
+                               atol=1e-5)  # fmt: skip

@@ -185,6 +185,23 @@ def test_train_step_lowers_the_loss_on_a_fixed_batch(spheres):
     assert last["total"] < 0.9 * first["total"]
 
 
+def test_the_deformation_gradient_term_enters_the_step_and_lowers_itself(spheres):
+    sheet, paths, _ = spheres
+    index, data, module = _module(sheet, paths)
+    opt = make_optimizer(module, _cfg())
+    rows = list(range(6))
+    batch = gather_batch(data, rows, rows, 64, (0,), torch.device("cpu"))
+    ids = index.ids(list(index.scans))
+    off = train_step(module, opt, batch, ids, LossWeights(), amp_dtype=None)
+    assert "deform_grad" not in off
+    w = LossWeights(sdf=0.0, color=0.0, landmark=0.0, deform=0.0, latent=0.0, deform_grad=1.0)
+    first = train_step(module, opt, batch, ids, w, amp_dtype=None)
+    assert first["total"] == pytest.approx(float(first["deform_grad"]), rel=1e-6)
+    for _ in range(10):
+        last = train_step(module, opt, batch, ids, w, amp_dtype=None)
+    assert last["deform_grad"] < 0.8 * first["deform_grad"]
+
+
 def test_learning_rate_halves_every_interval():
     cfg = _cfg(lr_net=4e-4, lr_interval=10)
     assert learning_rates(cfg, 9)["net"] == pytest.approx(4e-4)
