@@ -226,6 +226,9 @@ train:
   epochs: 200  # one epoch visits every training scan once
   scans_per_batch: 8  # K
   samples_per_scan: 2048  # S: half SDF > 0, half <= 0; the 16 landmarks (SDF 0) on top
+  # More scans per step whose landmarks alone (no samples) join the pairwise landmark term
+  # (ours; 0 = off as the official code): (K + E)(K + E - 1) / 2 pairs per step, 16 points each.
+  landmark_scans: 0
   lr_net: 0.0005  # DeformNet + ColorNet
   lr_latent: 0.001  # latent tables + learnable ear points
   lr_ref: 0.0001  # RefNet during joint training

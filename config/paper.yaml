@@ -211,6 +211,7 @@ train:
   epochs: 1000
   scans_per_batch: 64
   samples_per_scan: 16384
+  landmark_scans: 0  # ours (extra landmark-only scans per step); official: none
   lr_net: 0.0005
   lr_latent: 0.001
   lr_ref: 0.0001

@@ -30,6 +30,11 @@ class TrainConfig:
     #: (DeepSDF/official loader). The scan's 16 landmarks enter the SDF loss (target 0) on top
     #: of them (official: 16384 rows per scan, of which the last 16 are the landmarks).
     samples_per_scan: int = 2048
+    #: Ours (0 = off, as the official code): this many more training scans per step (seeded
+    #: draw among the others) whose 16 landmarks alone, no samples, go through DeformNet and
+    #: join the pairwise landmark term: (K + E)(K + E - 1) / 2 landmark pairs per step for the
+    #: price of 16 points per extra scan (official: K = 64, 2016 pairs).
+    landmark_scans: int = 0
     #: Learning rate of DeformNet and ColorNet (paper: 5e-4).
     lr_net: float = 5e-4
     #: Learning rate of the latent tables and ear points (official: 1e-3).
@@ -115,7 +120,7 @@ class TrainConfig:
         for name in ("lr_net", "lr_latent", "lr_ref", "pretrain_lr", "lr_factor"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"train.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("pretrain_steps", "latent_ramp_epochs", "threads"):
+        for name in ("pretrain_steps", "latent_ramp_epochs", "threads", "landmark_scans"):
             if getattr(self, name) < 0:
                 raise ValueError(f"train.{name} must be >= 0, got {getattr(self, name)}")
         if self.code_bound < 0:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -102,13 +102,15 @@ def gather_batch(
     samples: int,
     key: tuple[int, ...],
     device: torch.device,
+    landmark_rows: Sequence[int] = (),
 ) -> dict[str, torch.Tensor]:
     """``samples`` random samples (with replacement, half SDF > 0, half <= 0) of each scan in
     ``rows``.
 
     The scan in slot ``slots[i]`` of a global batch draws from a generator seeded by
     ``key + (slot,)``, so the draw does not depend on how the batch is split over processes.
-    Returns points (B, S, 3), sdf (B, S), rgb (B, S, 3), landmarks (B, 16, 3), scan_rows (B,).
+    Returns points (B, S, 3), sdf (B, S), rgb (B, S, 3), landmarks (B + E, 16, 3), scan_rows
+    (B + E,): the E ``landmark_rows`` (scans for the landmark term only) come after the B.
     """
     pts, sdf, rgb = [], [], []
     for r, slot in zip(rows, slots, strict=True):
@@ -121,6 +123,18 @@ def gather_batch(
         "points": torch.stack(pts).to(device),
         "sdf": torch.stack(sdf).to(device),
         "rgb": torch.stack(rgb).to(device),
-        "landmarks": data.landmarks[rows].to(device),
-        "scan_rows": torch.tensor(rows, dtype=torch.long, device=device),
+        "landmarks": data.landmarks[list(rows) + list(landmark_rows)].to(device),
+        "scan_rows": torch.tensor(
+            list(rows) + list(landmark_rows), dtype=torch.long, device=device
+        ),  # fmt: skip
     }
+
+
+def landmark_extra_rows(n_scans: int, batch: list[int], extra: int, key: tuple[int, ...]):
+    """``extra`` scan rows not in ``batch`` (fewer if there are not that many), a seeded draw
+    (generator ``key``) -> list of rows (the landmark-only scans of one step)."""
+    others = torch.tensor(sorted(set(range(n_scans)) - set(batch)), dtype=torch.long)
+    if extra <= 0 or len(others) == 0:
+        return []
+    pick = torch.randperm(len(others), generator=_generator(*key))[:extra]
+    return others[pick].tolist()

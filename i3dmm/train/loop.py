@@ -35,7 +35,13 @@ from i3dmm.model.latents import LatentTables
 from i3dmm.model.networks import I3DMM, ModelConfig, parameter_counts
 from i3dmm.model.precision import autocast_dtype
 from i3dmm.train.config import TrainConfig
-from i3dmm.train.data import TrainData, epoch_batches, gather_batch, load_training_data
+from i3dmm.train.data import (
+    TrainData,
+    epoch_batches,
+    gather_batch,
+    landmark_extra_rows,
+    load_training_data,
+)
 from i3dmm.train.distributed import (
     DistInfo,
     _all_gather_autograd,
@@ -91,6 +97,9 @@ class TrainRun:
     pretrain_scan: str
     #: K, scans per global mini-batch.
     k: int
+    #: E, landmark-only scans per step (train.landmark_scans, capped at the other scans and
+    #: rounded down to a multiple of the processes, so every process maps as many).
+    extra: int = 0
     history: list[dict] = field(default_factory=list)
     pretrain: list[float] = field(default_factory=list)
     start_epoch: int = 0
@@ -167,6 +176,7 @@ def setup_run(
         config=config_copy(model_cfg, cfg),
         pretrain_scan=choose_pretrain_scan(index, cfg),
         k=k,
+        extra=min(cfg.landmark_scans, len(index.scans) - k) // dist_info.world * dist_info.world,
     )
 
 
@@ -237,8 +247,10 @@ def run_epoch(run: TrainRun, epoch: int) -> dict:
     for b, rows in enumerate(batches):
         mine, slots = rows[lo : lo + per_rank], list(range(lo, lo + per_rank))
         key = (cfg.seed, 3, epoch, b)
-        batch = gather_batch(run.data, mine, slots, cfg.samples_per_scan, key, device)
-        ids = run.index.ids([run.index.scans[r] for r in mine], device)
+        extra = landmark_extra_rows(len(run.index.scans), rows, run.extra, key)
+        extra = extra[dist_info.rank :: dist_info.world]
+        batch = gather_batch(run.data, mine, slots, cfg.samples_per_scan, key, device, extra)
+        ids = run.index.ids([run.index.scans[r] for r in mine + extra], device)
         terms = train_step(
             run.ddp, run.optimizer, batch, ids, weights, ramp, run.amp, run.gather, cfg.code_bound
         )

@@ -50,14 +50,18 @@ class TrainModule(nn.Module):
         through DeformNet in one batched pass. As in the official code (``reshapeForCentroids``)
         the landmarks also enter the SDF loss with target 0 and the deformation term, not the
         colour loss. ``gather`` (DDP) collects the mapped landmarks of all processes for the
-        pairwise loss.
+        pairwise loss. ``ids`` and the batch's ``landmarks`` may hold E more scans than its
+        samples (``train.landmark_scans``): their landmarks alone join the pairwise term.
         """
-        z_geo, z_col = self.latents.codes(dict(ids))
+        z_all, z_col = self.latents.codes(dict(ids))
         points = batch["points"]
+        k = points.shape[0]  # scans with samples; any further rows: landmark-only scans
+        z_geo, z_col = z_all[:k], z_col[:k]
         if weights.deform_grad > 0:  # the gradient term differentiates delta by the points
             points = points.detach().requires_grad_(True)
         s = points.shape[1]
-        lms = fill_covered_ears(batch["landmarks"], self.ear_points[batch["scan_rows"]])
+        lms_all = fill_covered_ears(batch["landmarks"], self.ear_points[batch["scan_rows"]])
+        lms = lms_all[:k]
         x = torch.cat([points, lms], dim=1)  # (B, S + 16, 3)
         delta = self.model.deform(x, z_geo)
         grad_term = None
@@ -66,6 +70,9 @@ class TrainModule(nn.Module):
         x_ref = x + delta
         sdf_gt = torch.cat([batch["sdf"], batch["sdf"].new_zeros(lms.shape[:2])], dim=1)
         lm_ref = x_ref[:, s:]
+        if len(lms_all) > k:  # landmark-only scans join the pairwise term
+            extra = lms_all[k:]
+            lm_ref = torch.cat([lm_ref, extra + self.model.deform(extra, z_all[k:])])
         if gather is not None:
             lm_ref = gather(lm_ref)
         return total_loss(

@@ -511,3 +511,41 @@ def test_a_crafted_resume_file_is_not_unpickled_and_training_starts_afresh(spher
     res = run_training(TINY, _cfg(epochs=1), sheet, paths, tmp / "c", tmp / "c/r.pt", "cpu", False)
     assert res.resumed_from is None and len(res.history) == 1
     assert not marker.exists() and (tmp / "c/model.pt").exists()
+
+
+def test_landmark_only_scans_join_the_pairwise_term(spheres):
+    from i3dmm.model.losses import fill_covered_ears, landmark_loss
+    from i3dmm.train.data import landmark_extra_rows
+
+    sheet, paths, _ = spheres
+    index, data, module = _module(sheet, paths)
+    rows = [0, 1]
+    extra = landmark_extra_rows(len(index.scans), rows, 3, (0, 5))
+    assert len(extra) == 3 and not set(extra) & set(rows)
+    assert extra == landmark_extra_rows(len(index.scans), rows, 3, (0, 5))  # seeded
+    assert len(landmark_extra_rows(len(index.scans), rows, 99, (0, 5))) == len(index.scans) - 2
+    batch = gather_batch(data, rows, rows, 16, (0,), torch.device("cpu"), extra)
+    assert batch["points"].shape[0] == 2 and batch["landmarks"].shape[0] == 5
+    ids = index.ids([index.scans[r] for r in rows + extra])
+    _, terms = module(batch, ids, LossWeights(), 1.0)
+    with torch.no_grad():  # the pairwise term over all 5 scans' mapped landmarks
+        z_geo, _ = module.latents.codes(ids)
+        lms = fill_covered_ears(batch["landmarks"], module.ear_points[batch["scan_rows"]])
+        expected = landmark_loss(lms + module.model.deform(lms, z_geo))
+    assert float(terms["landmark"]) == pytest.approx(float(expected), rel=1e-4)
+    plain = gather_batch(data, rows, rows, 16, (0,), torch.device("cpu"))
+    _, t2 = module(plain, index.ids([index.scans[r] for r in rows]), LossWeights(), 1.0)
+    assert float(t2["landmark"]) != pytest.approx(float(expected), rel=1e-3)
+
+
+def test_training_with_landmark_only_scans_stores_the_training_landmarks(spheres):
+    sheet, paths, tmp = spheres
+    cfg = _cfg(epochs=2, landmark_scans=2)
+    a = run_training(TINY, cfg, sheet, paths, tmp / "e", tmp / "e/resume.pt", "cpu", False)
+    b = run_training(TINY, _cfg(epochs=2), sheet, paths, tmp / "f", tmp / "f/r.pt", "cpu", False)
+    assert a.history[0]["landmark"] != pytest.approx(b.history[0]["landmark"], rel=1e-3)
+    ck = load_checkpoint(tmp / "e/model.pt")
+    assert ck.landmarks.shape == (6, 16, 3)
+    data = load_training_data(ck.index, paths)
+    torch.testing.assert_close(ck.landmarks, data.landmarks, equal_nan=True)
+    assert torch.isfinite(ck.reference_landmarks()).all()
