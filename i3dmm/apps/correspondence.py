@@ -112,20 +112,19 @@ def raw_frame(model, z_geo, raw_model, raw_faces, template_points, landmarks_mod
 def raw_evaluation(frames: dict[str, rc.RawFrame], cfg: AppsConfig):
     """Every raw scan matched to every other one (source != target) through the reference
     and rigidly -> (table: source, target, method, mean/median/p90 mm, n; pooled errors per
-    method ``i3dmm``, ``no_deformation``, ``floor``)."""
-    rows, pooled = [], {"i3dmm": [], "no_deformation": [], "floor": []}
+    method ``i3dmm``, ``no_deformation``)."""
+    rows, pooled = [], {"i3dmm": [], "no_deformation": []}
     for a, fa in frames.items():
         for b, fb in frames.items():
             if a == b:
                 continue
             for method, rigid in (("i3dmm", False), ("no_deformation", True)):
-                res = rc.raw_errors(fa, fb, cfg.max_template_gap_mm, rigid=rigid)
-                s = cr.error_summary(res["error"])
+                err = rc.raw_errors(fa, fb, cfg.max_template_gap_mm, rigid=rigid)
+                s = cr.error_summary(err)
                 rows.append({"source": a, "target": b, "mean_mm": s["mean"],
                              "median_mm": s["median"], "p90_mm": s["p90"], "n": s["n"],
                              "method": method})  # fmt: skip
-                pooled[method].append(res["error"])
-            pooled["floor"].append(res["floor"])
+                pooled[method].append(err)
     cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in pooled.items()}
     return pd.DataFrame(rows), cat
 
@@ -178,7 +177,7 @@ def run_correspondence(
     and summary also hold the same fits matched by nearest point in the normalised frame
     (``method`` / key ``no_deformation``), the reference the deformation field must beat, and
     the same two on the raw scan vertices against their exact truth (``points`` /
-    key ``raw_vertices``: ``i3dmm``, ``no_deformation`` and the vertex-matching ``floor``)."""
+    key ``raw_vertices``: ``i3dmm``, ``no_deformation``)."""
     from i3dmm import io
 
     model = load_model(model_path, device).model

@@ -3,14 +3,16 @@ evaluates fit vertices, :mod:`i3dmm.inference.correspond`).
 
 Every raw vertex of a synthetic scan knows its template point (the generator's truth, e.g. an
 ICT-FaceKit vertex id). A raw vertex ``p`` of scan A maps to the reference as
-``p + DeformNet(p, z_A)``; its predicted counterpart on scan B is the raw vertex of B whose
-reference point is nearest. The true counterpart is where A's template point lies on B: the
-closest point of B's mesh in template space, carried to B's frame with the same barycentric
-coordinates (exact up to B's triangles being flat). The error is the distance between the two
-in B's frame (mm). The same with the vertices' own positions instead of reference points is
-the rigid nearest-point baseline; the distance of the truth to B's nearest raw vertex is the
-floor that any vertex-to-vertex matching has. Raw vertices need no extraction, so training
-scans (their trained codes) and test fits are measured the same way.
+``p + DeformNet(p, z_A)``; its predicted counterpart on scan B is the closest point of B's raw
+surface mapped to the reference (B's vertices at ``q + DeformNet(q, z_B)``, its triangles),
+carried back to B's frame with the same barycentric coordinates. The true counterpart is where
+A's template point lies on B: the closest point of B's mesh in template space, carried to B's
+frame the same way (exact up to B's triangles being flat). The error is the distance between
+the two in B's frame (mm). The same with the vertices' own positions instead of reference
+points is the rigid nearest-point baseline (the closest point of B's surface). Matching to
+surface points, not to B's vertices, leaves no floor of half a vertex spacing. Raw vertices
+need no extraction, so training scans (their trained codes) and test fits are measured the
+same way.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from i3dmm.geometry.nearest import as_points, nearest
+from i3dmm.geometry.nearest import as_points
 
 
 def closest_on_mesh(query: np.ndarray, verts: np.ndarray, faces: np.ndarray):
@@ -86,23 +88,24 @@ def true_counterparts(template: np.ndarray, target: RawFrame) -> tuple[np.ndarra
 
 def raw_errors(
     source: RawFrame, target: RawFrame, max_template_gap_mm: float = 5.0, rigid: bool = False
-) -> dict[str, np.ndarray]:
-    """Errors (mm) of the masked raw vertices of ``source`` matched to ``target``'s raw
-    vertices through the reference (``rigid``: by their own positions, no deformation).
+) -> np.ndarray:
+    """Errors (mm) of the masked raw vertices of ``source`` matched to ``target`` through the
+    reference (``rigid``: by their own positions, no deformation) -> (K,).
 
-    Returns ``error`` (K,) and ``floor`` (K,) (the truth's distance to the target's nearest
-    raw vertex), for the source vertices with a template point whose counterpart lies within
-    ``max_template_gap_mm`` of the target's truth surface."""
+    The match is the closest point of the target's truth surface (its triangles with a
+    template point on every corner, i.e. without debris) mapped to the reference, carried back
+    to the target's frame with its barycentric coordinates. Source vertices without a template
+    point, or whose counterpart lies more than ``max_template_gap_mm`` from the target's truth
+    surface (no counterpart, e.g. hair the other scan lacks), are left out."""
     if max_template_gap_mm <= 0:
         raise ValueError(f"max_template_gap_mm must be > 0, got {max_template_gap_mm}")
     m = np.asarray(source.mask, bool) & np.isfinite(source.template).all(axis=1)
     if not m.any():
-        return {"error": np.zeros(0), "floor": np.zeros(0)}
+        return np.zeros(0)
     gt, gap = true_counterparts(source.template[m], target)
     keep = gap <= max_template_gap_mm
     query = (source.verts if rigid else source.ref)[m][keep]
-    pool = target.verts if rigid else target.ref
-    pred = nearest(query, pool)[1]
-    error = np.linalg.norm(np.asarray(target.verts)[pred] - gt[keep], axis=1)
-    floor = nearest(gt[keep], target.verts)[0]
-    return {"error": error * target.mm_per_unit, "floor": floor * target.mm_per_unit}
+    faces = target.truth_faces()
+    tri, bary, _ = closest_on_mesh(query, target.verts if rigid else target.ref, faces)
+    pred = np.einsum("kc,kcd->kd", bary, np.asarray(target.verts)[faces[tri]])
+    return np.linalg.norm(pred - gt[keep], axis=1) * target.mm_per_unit

@@ -23,14 +23,13 @@ def test_perfect_deformation_scores_zero_and_the_rigid_baseline_does_not():
     vb = v @ rot.T  # scan B: the same head turned by 0.2 rad, vertex k still template k
     a = _frame(v, f, v, template)
     b = _frame(vb, f, vb @ rot, template)  # the deformation undoes the turn exactly
-    res = raw_errors(a, b)
-    assert len(res["error"]) == len(v)
-    assert res["error"].max() < 1e-6 and res["floor"].max() < 1e-3
-    rigid = raw_errors(a, b, rigid=True)["error"]
-    # nearest vertex after a 0.2 rad turn on a 50 mm sphere: most points miss by mm
-    assert np.median(rigid) > 2.0
+    err = raw_errors(a, b)
+    assert len(err) == len(v) and err.max() < 1e-3
+    rigid = raw_errors(a, b, rigid=True)
+    # closest point after a 0.2 rad turn about y on a 50 mm sphere: off by up to 50 x 0.2 mm
+    assert np.median(rigid) > 2.0 and rigid.max() < 10.5
     wrong = _frame(vb, f, vb, template)  # a "deformation" that does nothing = rigid
-    np.testing.assert_allclose(raw_errors(a, wrong)["error"], rigid)
+    np.testing.assert_allclose(raw_errors(a, wrong), rigid)
 
 
 def test_true_counterparts_carry_barycentric_coordinates_to_the_target():
@@ -52,6 +51,6 @@ def test_vertices_without_truth_or_counterpart_are_left_out():
     template_a[10:20] += 50.0  # 50 mm off the target's truth surface: no counterpart
     a = _frame(v, f, v, template_a)
     b = _frame(v, f, v, template)
-    assert len(raw_errors(a, b, max_template_gap_mm=5.0)["error"]) == len(v) - 20
+    assert len(raw_errors(a, b, max_template_gap_mm=5.0)) == len(v) - 20
     with pytest.raises(ValueError, match="max_template_gap_mm"):
         raw_errors(a, b, max_template_gap_mm=0.0)

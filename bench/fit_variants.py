@@ -1,0 +1,286 @@
+"""Fitting variants on a finished project: does the fit stay where the model learned
+correspondence? Fits the project's test scans with its trained model under fit-config
+overrides, one variant at a time, and measures each the same way.
+
+Usage: .venv/bin/python bench/fit_variants.py --project DIR [--variant NAME=JSON ...]
+       [--train-scans 8] [--disentangle NAME ...] [--threads 2] [--out DIR/fit_variants]
+
+``DIR`` is a project the workflow has run in (results/model/model.pt, samples, preprocessed
+heads, the generator's truth). ``--variant`` overrides the project's ``fit`` section, e.g.
+``lr5e-3='{"lr": 0.005}'``; ``base`` (no override) always runs first. Per variant:
+full-head and face Chamfer (mm) of the fits against the preprocessed heads; face
+correspondence between the fits (fit vertices, the supplementary's protocol; and raw scan
+vertices with their exact truth), each beside the rigid nearest point; the norms of the
+fitted geometry codes and the share of their offset from the training mean outside the span of
+the training codes. Once: the same raw-vertex correspondence between ``--train-scans``
+training scans through their trained codes, their code norms, the landmark term over training
+(losses.csv, mm). ``--disentangle`` variants also get the expression transfer: identity a's
+identity and hair codes with the expression code fitted to b's scan of e2, against the true
+head (a, e2), beside no transfer (the fit of (a, e1)) and the oracle (the fit of (a, e2)).
+Writes ``OUT/results.json`` and prints a summary table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from i3dmm import io
+from i3dmm.apps.common import AppsConfig
+from i3dmm.apps.correspondence import raw_evaluation, raw_frame, run_correspondence
+from i3dmm.config import from_mapping
+from i3dmm.evaluate.metrics import EvaluateConfig, mesh_metrics
+from i3dmm.geometry.colors import mesh_color_source, vertex_colors
+from i3dmm.inference.correspond import error_summary
+from i3dmm.inference.extract import ExtractConfig, extract_model_mesh
+from i3dmm.inference.fit import FitConfig, fit_checkpoint, latents_record
+from i3dmm.model.checkpoint import load_checkpoint
+from i3dmm.model.prior import span_share
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def project(folder: Path) -> dict:
+    """The project's config and scan sheet: {cfg, sheet, sheet_dir, test, train}."""
+    cfg = yaml.safe_load((folder / "config" / "config.yaml").read_text())
+    sheet_path = folder / cfg["scans"]
+    sheet = io.read_sheet(sheet_path)
+    return {
+        "cfg": cfg,
+        "sheet": sheet.set_index("scan", drop=False),
+        "sheet_dir": sheet_path.parent,
+        "test": list(sheet.loc[sheet["split"] == "test", "scan"]),
+        "train": list(sheet.loc[sheet["split"] == "train", "scan"]),
+    }
+
+
+def scan_paths(folder: Path, proj: dict, scan: str, fits: Path) -> dict:
+    """The per-scan files of :func:`i3dmm.apps.correspondence.run_correspondence`."""
+    pre = folder / "results" / "preprocessed" / scan
+    truth = folder / proj["cfg"].get("apps", {}).get("truth", "results/synth/truth")
+    return {
+        "latents": fits / scan / "latents.pt",
+        "mesh": fits / scan / "mesh.ply",
+        "transform": pre / "transform.json",
+        "landmarks": pre / "landmarks.json",
+        "raw": proj["sheet_dir"] / proj["sheet"].loc[scan, "mesh"],
+        "truth": truth / f"{scan}.npz",
+    }
+
+
+def chamfer(folder: Path, scan: str, mesh, ecfg: EvaluateConfig) -> dict[str, float]:
+    """Full-head and face Chamfer (mm) of a model-frame mesh against the preprocessed head."""
+    pre = folder / "results" / "preprocessed" / scan
+    gt = io.load_mesh(pre / "head.ply")
+    lm = np.asarray(io.read_json(pre / "landmarks.json")["landmarks"], dtype=float)
+    mm = float(io.read_json(pre / "transform.json")["mm_per_unit"])
+    src = mesh_color_source(gt, io.read_npz(pre / "texture.npz"))
+    rows = mesh_metrics(
+        (gt.vertices, gt.faces, src), (mesh.vertices, mesh.faces, vertex_colors(mesh)), lm, mm, ecfg
+    )
+    return {r["region"]: float(r["chamfer_mm"]) for r in rows}
+
+
+def code_stats(z_geo: torch.Tensor, train_geo: torch.Tensor) -> dict:
+    """Norms (median, max) of fitted geometry codes (M, Dg) and their out-of-span shares."""
+    share = span_share(z_geo, train_geo).numpy()
+    norms = z_geo.norm(dim=1).numpy()
+    return {
+        "norm_median": float(np.median(norms)),
+        "norm_max": float(norms.max()),
+        "outside_span_median": float(np.median(share)),
+        "outside_span": share.tolist(),
+    }
+
+
+def fit_variant(folder, proj, ckpt, name, overrides, out, threads) -> dict:
+    """Fit, extract and measure the test scans under one variant -> its results."""
+    cfg = proj["cfg"]
+    fcfg = from_mapping(FitConfig, {**cfg.get("fit", {}), **overrides}, prefix="fit.")
+    xcfg = from_mapping(ExtractConfig, cfg.get("extract", {}), prefix="extract.")
+    ecfg = from_mapping(EvaluateConfig, cfg.get("evaluate", {}), prefix="evaluate.")
+    fits = out / name / "fits"
+    res = {"overrides": overrides, "scans": {}}
+    t0 = time.perf_counter()
+    codes = []
+    for scan in proj["test"]:
+        r = fit_checkpoint(ckpt, io.read_npz(folder / "results/samples" / f"{scan}.npz"), fcfg)
+        io.save_torch(fits / scan / "latents.pt", latents_record(scan, r, fcfg))
+        mesh, _ = extract_model_mesh(ckpt.model, r.z_geo, r.z_col, xcfg)
+        io.write_mesh(fits / scan / "mesh.ply", mesh)
+        res["scans"][scan] = {
+            "fit_s": r.seconds,
+            "chamfer_mm": chamfer(folder, scan, mesh, ecfg),
+            "final": r.history[-1],
+        }
+        codes.append(r.z_geo)
+    res["seconds"] = time.perf_counter() - t0
+    train_geo = ckpt.codes(list(ckpt.index.scans))[0]
+    res["codes"] = code_stats(torch.stack(codes), train_geo)
+    for region in ("full", "face"):
+        res[f"chamfer_{region}_mm"] = float(
+            np.mean([s["chamfer_mm"][region] for s in res["scans"].values()])
+        )
+    paths = {s: scan_paths(folder, proj, s, fits) for s in proj["test"]}
+    acfg = from_mapping(AppsConfig, cfg.get("apps", {}), prefix="apps.")
+    d = out / name / "correspondence"
+    res["correspondence"] = run_correspondence(
+        folder / "results/model/model.pt",
+        paths,
+        d / "table.csv",
+        d / "errors.png",
+        d / "summary.json",
+        acfg,
+    )
+    return res
+
+
+def training_diagnosis(folder, proj, ckpt, n_scans: int) -> dict:
+    """Raw-vertex face correspondence between training scans through their trained codes,
+    their code norms, the landmark term over training (mm)."""
+    from i3dmm.apps.common import raw_in_model_frame
+
+    acfg = from_mapping(AppsConfig, proj["cfg"].get("apps", {}), prefix="apps.")
+    scans = proj["train"][:: max(1, len(proj["train"]) // n_scans)][:n_scans]
+    frames, mm = {}, None
+    for scan in scans:
+        p = scan_paths(folder, proj, scan, folder / "unused")
+        tf = io.read_json(p["transform"])
+        raw = io.load_mesh(p["raw"])
+        z = ckpt.codes([scan])[0][0]
+        mm = float(tf["mm_per_unit"])
+        frames[scan] = raw_frame(
+            ckpt.model,
+            z,
+            raw_in_model_frame(raw, tf),
+            np.asarray(raw.faces),
+            io.read_npz(p["truth"])["template_points"],
+            io.read_landmarks(p["landmarks"]),
+            mm,
+            acfg,
+        )
+    _, pooled = raw_evaluation(frames, acfg)
+    train_geo = ckpt.codes(list(ckpt.index.scans))[0]
+    losses = io.read_table(folder / "results/model/losses.csv")
+    joint = losses[losses["phase"] != "pretrain"]
+    lm = joint["landmark"].to_numpy() * mm
+    pick = sorted({0, len(lm) // 4, len(lm) // 2, 3 * len(lm) // 4, len(lm) - 1})
+    return {
+        "scans": scans,
+        "raw_vertices": {k: error_summary(v) for k, v in pooled.items()},
+        "train_code_norm_median": float(np.median(train_geo.norm(dim=1).numpy())),
+        "landmark_mm_by_epoch": {int(joint["epoch"].iloc[i]): float(lm[i]) for i in pick},
+    }
+
+
+def disentangle(folder, proj, ckpt, fits: Path) -> list[dict]:
+    """Expression transfer between the test subjects' scans (see the module docstring)."""
+    cfg = proj["cfg"]
+    xcfg = from_mapping(ExtractConfig, cfg.get("extract", {}), prefix="extract.")
+    ecfg = from_mapping(EvaluateConfig, cfg.get("evaluate", {}), prefix="evaluate.")
+    sheet = proj["sheet"].loc[proj["test"]]
+    codes = {s: io.load_torch(fits / s / "latents.pt") for s in proj["test"]}
+    parts = ckpt.latents.split_geo
+    rows = []
+    for a1 in proj["test"]:
+        sa, e1 = sheet.loc[a1, "subject"], sheet.loc[a1, "expression"]
+        for a2 in sheet.index[(sheet["subject"] == sa) & (sheet["expression"] != e1)]:
+            e2 = sheet.loc[a2, "expression"]
+            for b2 in sheet.index[(sheet["subject"] != sa) & (sheet["expression"] == e2)]:
+                z = codes[a1]["z_geo"].clone()
+                parts(z)["geo_ex"].copy_(parts(codes[b2]["z_geo"])["geo_ex"])
+                mesh, _ = extract_model_mesh(ckpt.model, z, codes[a1]["z_col"], xcfg)
+                no = io.load_mesh(fits / a1 / "mesh.ply")
+                oracle = io.load_mesh(fits / a2 / "mesh.ply")
+                rows.append(
+                    {"identity": a1, "expression_from": b2, "truth": a2}
+                    | {
+                        k: chamfer(folder, a2, m, ecfg)["face"]
+                        for k, m in (("transfer", mesh), ("no_transfer", no), ("oracle", oracle))
+                    }
+                )
+    return rows
+
+
+def identity_spread(proj, fits: Path, ckpt) -> dict:
+    """Distances between the fitted geo_id codes of one person's scans vs different people's."""
+    sheet = proj["sheet"].loc[proj["test"]]
+    ids = {
+        s: ckpt.latents.split_geo(io.load_torch(fits / s / "latents.pt")["z_geo"])["geo_id"]
+        for s in proj["test"]
+    }
+    within, between = [], []
+    for i, a in enumerate(proj["test"]):
+        for b in proj["test"][i + 1 :]:
+            d = float((ids[a] - ids[b]).norm())
+            (within if sheet.loc[a, "subject"] == sheet.loc[b, "subject"] else between).append(d)
+    return {
+        "within_mean": float(np.mean(within)) if within else None,
+        "between_mean": float(np.mean(between)) if between else None,
+    }
+
+
+def summary_line(name: str, r: dict) -> str:
+    c = r["correspondence"]
+    raw = c["raw_vertices"]
+    return (
+        f"| {name} | {r['chamfer_full_mm']:.3f} | {r['chamfer_face_mm']:.3f} | "
+        f"{c['cross']['median']:.2f} / {c['cross']['mean']:.2f} | "
+        f"{c['no_deformation']['median']:.2f} / {c['no_deformation']['mean']:.2f} | "
+        f"{raw['i3dmm']['median']:.2f} / {raw['i3dmm']['mean']:.2f} | "
+        f"{raw['no_deformation']['median']:.2f} / {raw['no_deformation']['mean']:.2f} | "
+        f"{r['codes']['norm_median']:.2f} | {r['codes']['outside_span_median']:.2f} | "
+        f"{r['seconds']:.0f} |"
+    )
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--project", type=Path, required=True)
+    ap.add_argument("--variant", action="append", default=[], help="NAME=JSON fit overrides")
+    ap.add_argument("--train-scans", type=int, default=8)
+    ap.add_argument("--disentangle", action="append", default=[])
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    folder = args.project.resolve()
+    out = args.out or folder / "fit_variants"
+    proj = project(folder)
+    ckpt = load_checkpoint(folder / "results/model/model.pt")
+    if ckpt.landmarks is None:  # older models: the training landmarks from their samples
+        lms = [
+            io.read_npz(folder / "results/samples" / f"{s}.npz")["landmarks"]
+            for s in ckpt.index.scans
+        ]
+        ckpt.landmarks = torch.as_tensor(np.stack(lms), dtype=torch.float32)
+    variants = {"base": {}} | {
+        v.split("=", 1)[0]: json.loads(v.split("=", 1)[1]) for v in args.variant
+    }
+    results = {"project": str(folder), "variants": {}}
+    path = out / "results.json"
+    if path.exists():
+        results = io.read_json(path)
+    if "training" not in results and args.train_scans > 0:
+        results["training"] = training_diagnosis(folder, proj, ckpt, args.train_scans)
+        io.write_json(path, results)
+    for name, over in variants.items():
+        if name not in results["variants"]:
+            results["variants"][name] = fit_variant(folder, proj, ckpt, name, over, out, 1)
+        v = results["variants"][name]
+        if name in args.disentangle and "transfer" not in v:
+            v["transfer"] = disentangle(folder, proj, ckpt, out / name / "fits")
+            v["identity_spread"] = identity_spread(proj, out / name / "fits", ckpt)
+        io.write_json(path, results)
+        print(summary_line(name, v), flush=True)
+    return results
+
+
+if __name__ == "__main__":
+    main()
