@@ -5,7 +5,7 @@
 
 
 rule fit:
-    """Optimise z_geo, z_col of one test scan (Adam, fitting loss without landmarks)."""
+    """Optimise z_geo, z_col of one test scan (Adam; fit.prior, fit.landmark: optional terms)."""
     input:
         samples=SAMPLES,
         model=MODEL,
