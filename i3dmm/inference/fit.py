@@ -17,6 +17,12 @@ code distribution that the hairstyle starts (``hairstyle``, face completion) bui
 a small model trained on analytic spheres both starts end within 1 % of each other's loss
 (80 and 400 iterations); on head scans the difference is not measured. Restarts perturb the
 start; the best fit is kept.
+
+Staying where the model was trained (ours, off by default and in config/paper.yaml): the
+training code bound per table part (``code_bound``), a Gaussian prior of the trained latent
+tables (``prior``) and a landmark term (``landmark``, a departure from the paper), see
+:mod:`i3dmm.inference.fit_terms`. The paper's step size is 5e-4 (section 4.1); the official
+fitting code calls its ``reconstruct`` with lr 5e-3 over 800 iterations (default ``--iters``).
 """
 
 from __future__ import annotations
