@@ -3,7 +3,8 @@ correspondence? Fits the project's test scans with its trained model under fit-c
 overrides, one variant at a time, and measures each the same way.
 
 Usage: .venv/bin/python bench/fit_variants.py --project DIR [--variant NAME=JSON ...]
-       [--train-scans 8] [--disentangle NAME ...] [--threads 2] [--out DIR/fit_variants]
+       [--train-scans 8] [--disentangle NAME ...] [--threads 1] [--out DIR/fit_variants]
+       [--model DIR/results/model/model.pt]
 
 ``DIR`` is a project the workflow has run in (results/model/model.pt, samples, preprocessed
 heads, the generator's truth). ``--variant`` overrides the project's ``fit`` section, e.g.
@@ -99,7 +100,7 @@ def code_stats(z_geo: torch.Tensor, train_geo: torch.Tensor) -> dict:
     }
 
 
-def fit_variant(folder, proj, ckpt, name, overrides, out, threads) -> dict:
+def fit_variant(folder, proj, ckpt, name, overrides, out, model_path) -> dict:
     """Fit, extract and measure the test scans under one variant -> its results."""
     cfg = proj["cfg"]
     fcfg = from_mapping(FitConfig, {**cfg.get("fit", {}), **overrides}, prefix="fit.")
@@ -131,7 +132,7 @@ def fit_variant(folder, proj, ckpt, name, overrides, out, threads) -> dict:
     acfg = from_mapping(AppsConfig, cfg.get("apps", {}), prefix="apps.")
     d = out / name / "correspondence"
     res["correspondence"] = run_correspondence(
-        folder / "results/model/model.pt",
+        model_path,
         paths,
         d / "table.csv",
         d / "errors.png",
@@ -167,15 +168,14 @@ def training_diagnosis(folder, proj, ckpt, n_scans: int) -> dict:
         )
     _, pooled = raw_evaluation(frames, acfg)
     train_geo = ckpt.codes(list(ckpt.index.scans))[0]
-    losses = io.read_table(folder / "results/model/losses.csv")
-    joint = losses[losses["phase"] != "pretrain"]
-    lm = joint["landmark"].to_numpy() * mm
-    pick = sorted({0, len(lm) // 4, len(lm) // 2, 3 * len(lm) // 4, len(lm) - 1})
+    lm = {int(h["epoch"]): float(h["landmark"]) * mm for h in ckpt.history}  # as losses.csv
+    epochs = sorted(lm)
+    pick = [epochs[i] for i in sorted({0, len(epochs) // 4, len(epochs) // 2, len(epochs) - 1})]
     return {
         "scans": scans,
         "raw_vertices": {k: error_summary(v) for k, v in pooled.items()},
         "train_code_norm_median": float(np.median(train_geo.norm(dim=1).numpy())),
-        "landmark_mm_by_epoch": {int(joint["epoch"].iloc[i]): float(lm[i]) for i in pick},
+        "landmark_mm_by_epoch": {e: lm[e] for e in pick},
     }
 
 
@@ -246,14 +246,17 @@ def main(argv=None) -> dict:
     ap.add_argument("--variant", action="append", default=[], help="NAME=JSON fit overrides")
     ap.add_argument("--train-scans", type=int, default=8)
     ap.add_argument("--disentangle", action="append", default=[])
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--model", type=Path, default=None, help="default DIR/results/model/model.pt")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     folder = args.project.resolve()
     out = args.out or folder / "fit_variants"
     proj = project(folder)
-    ckpt = load_checkpoint(folder / "results/model/model.pt")
+    model_path = args.model or folder / "results/model/model.pt"
+    ckpt = load_checkpoint(model_path)
+    results_model = {"model": str(model_path), "epoch": ckpt.epoch}
     if ckpt.landmarks is None:  # older models: the training landmarks from their samples
         lms = [
             io.read_npz(folder / "results/samples" / f"{s}.npz")["landmarks"]
@@ -263,16 +266,18 @@ def main(argv=None) -> dict:
     variants = {"base": {}} | {
         v.split("=", 1)[0]: json.loads(v.split("=", 1)[1]) for v in args.variant
     }
-    results = {"project": str(folder), "variants": {}}
+    results = {"project": str(folder), "variants": {}} | results_model
     path = out / "results.json"
     if path.exists():
         results = io.read_json(path)
+        if results.get("epoch") != ckpt.epoch:
+            raise SystemExit(f"{path} holds results of another model (epoch {results['epoch']})")
     if "training" not in results and args.train_scans > 0:
         results["training"] = training_diagnosis(folder, proj, ckpt, args.train_scans)
         io.write_json(path, results)
     for name, over in variants.items():
         if name not in results["variants"]:
-            results["variants"][name] = fit_variant(folder, proj, ckpt, name, over, out, 1)
+            results["variants"][name] = fit_variant(folder, proj, ckpt, name, over, out, model_path)
         v = results["variants"][name]
         if name in args.disentangle and "transfer" not in v:
             v["transfer"] = disentangle(folder, proj, ckpt, out / name / "fits")
