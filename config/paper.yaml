@@ -82,6 +82,7 @@ train:
   epochs: 1000
   scans_per_batch: 64
   samples_per_scan: 16384
+  landmark_scans: 0  # ours (extra landmark-only scans per step); official: none
   lr_net: 0.0005
   lr_latent: 0.001
   lr_ref: 0.0001
@@ -99,7 +100,10 @@ train:
   precision: auto
   threads: 0
   processes: 1
-  loss: {sdf: 1.0, color: 0.25, landmark: 1.0, deform: 0.0001, latent: 0.0001}
+  # deform_grad: the official latentXYZGradientRegularizer (0 in its specs.json), mean over
+  # samples of |d(sum of delta)/dx|; ours backpropagates it (the official computes it without
+  # a graph, so its gradient is zero there).
+  loss: {sdf: 1.0, color: 0.25, landmark: 1.0, deform: 0.0001, latent: 0.0001, deform_grad: 0.0}
   # SDF clamp t in mm (the official 0.1 units at ~270 mm per unit), converted with the
   # frame's mm_per_unit into loss.clamp; null = loss.clamp in model units.
   clamp_mm: 27.0
@@ -127,6 +131,18 @@ fit:
   # bf16 autocast for the network passes where the device has native bf16 (as training's auto).
   autocast: true
   seed: 0
+  # Staying where the model was trained (ours; 0 = off, as the paper and the official code).
+  # code_bound: each part of the codes (geo_id, geo_ex, geo_h, col_id, col_h) projected onto
+  # this ball after every step (training keeps its rows in train.code_bound). prior: weight of
+  # a Gaussian of the trained latent tables (per table the rows' mean and covariance, plus
+  # prior_floor x their mean variance on the diagonal), prior x Mahalanobis^2 / length, for
+  # each code. landmark: weight of the mean distance (model units) of the scan's landmarks,
+  # mapped to the reference, from where training maps its scans' landmarks (a departure from
+  # the paper, whose fit has no landmark term; needs a model that stores its landmarks).
+  code_bound: 0.0
+  prior: 0.0
+  prior_floor: 0.01
+  landmark: 0.0
 
 # Mesh extraction: coarse-to-fine marching cubes (i3dmm.inference.extract).
 extract:

@@ -15,7 +15,12 @@ from torch import nn
 
 from i3dmm.contract import LEFT_EAR, RIGHT_EAR
 from i3dmm.model.latents import LatentTables
-from i3dmm.model.losses import LossWeights, fill_covered_ears, total_loss
+from i3dmm.model.losses import (
+    LossWeights,
+    deformation_gradient_loss,
+    fill_covered_ears,
+    total_loss,
+)
 from i3dmm.model.networks import I3DMM
 from i3dmm.train.config import TrainConfig
 
@@ -45,17 +50,29 @@ class TrainModule(nn.Module):
         through DeformNet in one batched pass. As in the official code (``reshapeForCentroids``)
         the landmarks also enter the SDF loss with target 0 and the deformation term, not the
         colour loss. ``gather`` (DDP) collects the mapped landmarks of all processes for the
-        pairwise loss.
+        pairwise loss. ``ids`` and the batch's ``landmarks`` may hold E more scans than its
+        samples (``train.landmark_scans``): their landmarks alone join the pairwise term.
         """
-        z_geo, z_col = self.latents.codes(dict(ids))
+        z_all, z_col = self.latents.codes(dict(ids))
         points = batch["points"]
+        k = points.shape[0]  # scans with samples; any further rows: landmark-only scans
+        z_geo, z_col = z_all[:k], z_col[:k]
+        if weights.deform_grad > 0:  # the gradient term differentiates delta by the points
+            points = points.detach().requires_grad_(True)
         s = points.shape[1]
-        lms = fill_covered_ears(batch["landmarks"], self.ear_points[batch["scan_rows"]])
+        lms_all = fill_covered_ears(batch["landmarks"], self.ear_points[batch["scan_rows"]])
+        lms = lms_all[:k]
         x = torch.cat([points, lms], dim=1)  # (B, S + 16, 3)
         delta = self.model.deform(x, z_geo)
+        grad_term = None
+        if weights.deform_grad > 0:  # official: on the S samples, not the landmarks
+            grad_term = deformation_gradient_loss(points, delta[:, :s])
         x_ref = x + delta
         sdf_gt = torch.cat([batch["sdf"], batch["sdf"].new_zeros(lms.shape[:2])], dim=1)
         lm_ref = x_ref[:, s:]
+        if len(lms_all) > k:  # landmark-only scans join the pairwise term
+            extra = lms_all[k:]
+            lm_ref = torch.cat([lm_ref, extra + self.model.deform(extra, z_all[k:])])
         if gather is not None:
             lm_ref = gather(lm_ref)
         return total_loss(
@@ -69,6 +86,7 @@ class TrainModule(nn.Module):
             z_col,
             landmarks_ref=lm_ref,
             latent_ramp=latent_ramp,
+            deform_grad=grad_term,
         )
 
 
