@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from i3dmm.model.config import LATENT_TABLES, ModelConfig
+from i3dmm.model.precision import native_bf16
 
 __all__ = ["ModelConfig", "LATENT_TABLES", "I3DMM"]
 
@@ -95,10 +96,13 @@ class _LinearReLU(torch.autograd.Function):
 def linear_relu(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """relu(x @ w^T + b) for x (..., K), w (N, K), b (N,), all one dtype -> (..., N).
 
-    On CPU (fp32/bf16) one fused oneDNN call; elsewhere ``F.relu(F.linear(...))``.
+    On CPU one fused oneDNN call (fp32; bf16 where the CPU runs it natively: oneDNN has no
+    bf16 matmul on others); elsewhere ``F.relu(F.linear(...))``.
     """
     fused = x.device.type == "cpu" and torch.backends.mkldnn.is_available()
     if not fused or x.dtype not in (torch.float32, torch.bfloat16):
+        return F.relu(F.linear(x, w, b))
+    if x.dtype == torch.bfloat16 and not native_bf16("cpu"):
         return F.relu(F.linear(x, w, b))
     shape = x.shape
     with torch.autocast("cpu", enabled=False):
