@@ -97,11 +97,12 @@ def test_textured_quad_shows_its_texture_with_bilinear_lookup():
     assert np.allclose(r.albedo[49:51, 49:51].mean((0, 1)), [0.5, 0.5, 0.5], atol=0.03)
 
 
-def test_sample_texture_bilinear_and_clamped():
+def test_sample_texture_bilinear_and_repeating():
     img = np.array([[[0.0], [10.0]], [[20.0], [30.0]]])  # (2, 2, 1); row 0 is the top (v = 1)
     uv = np.array([[0.25, 0.75], [0.75, 0.75], [0.5, 0.5], [-1.0, 2.0]])
     out = bilinear_sample(img, uv)[:, 0]
-    assert np.allclose(out, [0.0, 10.0, 15.0, 0.0])
+    # UVs outside [0, 1] repeat (the OBJ/glTF default): (-1, 2) is (0, 0), the bottom left
+    assert np.allclose(out, [0.0, 10.0, 15.0, 20.0])
     with pytest.raises(ValueError, match="uv"):
         bilinear_sample(img, np.zeros((3, 3)))
 

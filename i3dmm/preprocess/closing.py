@@ -42,6 +42,10 @@ class CloseConfig:
     #: A boundary loop longer than ``max_hole_mm`` that reaches within this distance (mm) of
     #: the head's lowest point is another neck opening and gets its own wall and patch.
     neck_band_mm: float = 15.0
+    #: Only a loop whose centre lies below the chin + this (mm, the head's up axis) can be a
+    #: neck opening (a bust cut obliquely puts its centre near the chin; a crown hole is far
+    #: above); every other loop is a hole.
+    neck_above_chin_mm: float = 40.0
     #: A test head may leave the unit cube with at most this share of its surface area (it is
     #: fitted on the part inside: :mod:`i3dmm.preprocess.cube`); training heads must fit.
     max_outside_share: float = 0.05
@@ -251,7 +255,8 @@ def close_loops(
         raise ScanError(scan, f"cannot close holes: {exc}") from exc
     if not loops:
         return v, f, c, 0, []
-    is_neck = neck_loops(v, loops, cfg.max_hole_mm, cfg.neck_band_mm, chin_y)
+    neck_y = None if chin_y is None else chin_y + cfg.neck_above_chin_mm
+    is_neck = neck_loops(v, loops, cfg.max_hole_mm, cfg.neck_band_mm, neck_y)
     holes = [lp for lp, neck in zip(loops, is_neck, strict=True) if not neck]
     check_hole_sizes(scan, v, holes, cfg.max_hole_mm, chin_y)
     y0 = v[:, 1].min() - cfg.patch_drop_mm

@@ -29,16 +29,16 @@ def neck_loops(
     loops: list[np.ndarray],
     max_hole_mm: float,
     neck_band_mm: float,
-    chin_y: float | None = None,
+    top_y: float | None = None,
 ) -> list[bool]:
-    """Which boundary loops are neck openings, by position: with ``chin_y`` (the chin's height
-    in the head's frame, y up, mm) only loops whose centre (:func:`loop_centre`) lies below the
-    chin qualify (an opening on the crown or the face is a hole, however long); of those, the
-    longest, and every one longer than ``max_hole_mm`` that reaches within
-    ``neck_band_mm`` of the lowest vertex (a crop through a collar or a hair strand leaves
-    several openings at the bottom). Without ``chin_y`` every loop qualifies."""
+    """Which boundary loops are neck openings, by position: with ``top_y`` (a height in the
+    head's frame, y up, mm: the chin's plus ``neck_above_chin_mm``) only loops whose centre
+    (:func:`loop_centre`) lies below it qualify (an opening on the crown is a hole, however
+    long); of those, the longest, and every one longer than ``max_hole_mm`` that reaches
+    within ``neck_band_mm`` of the lowest vertex (a crop through a collar or a hair strand
+    leaves several openings at the bottom). Without ``top_y`` every loop qualifies."""
     lengths = [np.linalg.norm(v[lp] - v[np.roll(lp, -1)], axis=1).sum() for lp in loops]
-    below = [chin_y is None or loop_centre(v, lp)[1] < chin_y for lp in loops]
+    below = [top_y is None or loop_centre(v, lp)[1] < top_y for lp in loops]
     low = v[:, 1].min()
     candidates = [i for i in range(len(loops)) if below[i]]
     longest = max(candidates, key=lambda i: lengths[i]) if candidates else -1
@@ -63,8 +63,9 @@ def check_hole_sizes(
         raise ScanError(
             scan,
             f"hole of {perimeter:.0f} mm perimeter around {np.round(centre, 1).tolist()} "
-            f"(canonical mm, y up{where}): not the neck (the neck opening is the one below "
-            "the chin) and larger than preprocess.close.max_hole_mm = "
+            f"(canonical mm, y up{where}): not the neck (a neck opening's centre lies below "
+            "the chin + preprocess.close.neck_above_chin_mm) and larger than "
+            "preprocess.close.max_hole_mm = "
             f"{max_hole_mm:g}: a part of the head the scanner did not see; raise "
             "max_hole_mm to fill it or complete the scan",
         )

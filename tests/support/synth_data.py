@@ -34,6 +34,8 @@ def synth_dataset(noise: bool = True) -> Path:
         extra_long=False,
         vertices=20000,
         texture_size=256,
+        image_width=512,  # small front photos (the demo's are 1024 x 1280)
+        image_height=640,
         cm_fraction=0.5,
         face_3d_fraction=0.0,
         **extra,

@@ -89,7 +89,8 @@ def spheres(tmp_path):
 
 def _cfg(**kw):
     base = dict(epochs=4, scans_per_batch=4, samples_per_scan=256, pretrain_steps=5,
-                pretrain_samples=512, checkpoint_every=2, threads=1, precision="fp32")  # fmt: skip
+                pretrain_samples=512, checkpoint_every=2, threads=1, precision="fp32",
+                clamp_mm=None)  # fmt: skip  # the spheres' samples carry no mm_per_unit
     return TrainConfig(**(base | kw))
 
 
