@@ -6,6 +6,8 @@ from i3dmm.log import setup_logging
 setup_logging(snakemake.log[0], "tables")
 run_tables(
     metrics=list(snakemake.input.metrics),
+    transforms=list(snakemake.input.transforms),
+    failed=list(snakemake.params.failed),
     fscore_mm=list(snakemake.params.fscore_mm),
     out_csv=snakemake.output.csv,
     out_md=snakemake.output.md,
