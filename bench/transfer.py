@@ -70,7 +70,7 @@ def chamfer(folder: Path, scan: str, mesh, ecfg: EvaluateConfig) -> dict[str, fl
     gt = io.load_mesh(pre / "head.ply")
     lm = np.asarray(io.read_json(pre / "landmarks.json")["landmarks"], dtype=float)
     mm = float(io.read_json(pre / "transform.json")["mm_per_unit"])
-    src = mesh_color_source(gt, io.read_npz(pre / "texture.npz"))
+    src = mesh_color_source(gt, io.read_texture(pre / "texture.npz"))
     rows = mesh_metrics(
         (gt.vertices, gt.faces, src), (mesh.vertices, mesh.faces, vertex_colors(mesh)), lm, mm, ecfg
     )

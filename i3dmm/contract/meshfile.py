@@ -242,6 +242,8 @@ def rgb8_image(image) -> np.ndarray:
         grey = np.asarray(image).astype(np.float64) / 257.0
     elif mode == "F":
         grey = np.asarray(image).astype(np.float64) * 255.0
+    elif mode == "RGB":
+        return np.asarray(image)  # convert("RGB") would copy it first
     else:
         return np.asarray(image.convert("RGB"))
     grey = np.clip(np.round(grey), 0, 255).astype(np.uint8)
@@ -253,6 +255,8 @@ def _rgb_extrema(image) -> list[tuple[int, int]]:
     if image.mode.startswith("I") or image.mode == "F":
         rgb = rgb8_image(image)
         return [(int(rgb[..., k].min()), int(rgb[..., k].max())) for k in range(3)]
+    if image.mode == "RGB":
+        return list(image.getextrema())  # convert("RGB") would copy it first
     return list(image.convert("RGB").getextrema())
 
 

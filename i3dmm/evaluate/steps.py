@@ -46,7 +46,7 @@ def run_metrics(
     gt, mesh = io.load_mesh(head, scan), io.load_mesh(pred, scan)
     frame = io.read_head_frame(landmarks, transform)
     rows = mesh_metrics(
-        (gt.vertices, gt.faces, mesh_color_source(gt, io.read_npz(head_texture))),
+        (gt.vertices, gt.faces, mesh_color_source(gt, io.read_texture(head_texture))),
         (mesh.vertices, mesh.faces, vertex_colors(mesh)),
         frame.landmarks,
         frame.mm_per_unit,
@@ -133,7 +133,7 @@ def run_linear(
         if kind == "pca"
         else (linear_baseline, linear_model(arrays))
     )
-    texture = io.read_npz(head_texture)
+    texture = io.read_texture(head_texture)
     mesh, fit = fit_fn(lin, io.load_mesh(head, scan), io.read_landmarks(landmarks), cfg, texture)
     log.info(
         "%s model: %d vertices, %d modes; scale %.5f; mean closest-point distance per "

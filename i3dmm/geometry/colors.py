@@ -71,24 +71,32 @@ def bilinear_sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return top * (1 - fy) + bottom * fy
 
 
-def texture_image(mesh) -> np.ndarray | None:
-    """(H, W, 3) uint8 texture of a ``trimesh.Trimesh`` with UVs, or None. 16-bit, greyscale,
-    palette and alpha images are decoded to their RGB colours (:func:`rgb8_image`)."""
+def texture_source(mesh):
+    """The texture image (PIL) of a ``trimesh.Trimesh`` with UVs, undecoded, or None."""
     visual = mesh.visual
     if getattr(visual, "kind", None) != "texture" or getattr(visual, "uv", None) is None:
         return None
     material = getattr(visual, "material", None)
     image = getattr(material, "image", None)
-    if image is None:
-        image = getattr(material, "baseColorTexture", None)
+    return getattr(material, "baseColorTexture", None) if image is None else image
+
+
+def texture_image(mesh) -> np.ndarray | None:
+    """(H, W, 3) uint8 texture of a ``trimesh.Trimesh`` with UVs, or None. 16-bit, greyscale,
+    palette and alpha images are decoded to their RGB colours (:func:`rgb8_image`)."""
+    image = texture_source(mesh)
     return None if image is None else rgb8_image(image)
 
 
-def vertex_colors(mesh, grey: int | None = None) -> np.ndarray | None:
+def vertex_colors(
+    mesh, grey: int | None = None, texture: np.ndarray | None = None
+) -> np.ndarray | None:
     """(V, 3) uint8 colour per vertex of a ``trimesh.Trimesh``: the texture at the vertex UVs
     (bilinear), its vertex colours, its face colours averaged over the faces around each
-    vertex; if it has no colour, ``grey`` everywhere (None: return None)."""
-    texture = texture_image(mesh)
+    vertex; if it has no colour, ``grey`` everywhere (None: return None). ``texture``: the
+    mesh's :func:`texture_image` where the caller has it already (an 8k one is 0.2 GB)."""
+    if texture is None:
+        texture = texture_image(mesh)
     if texture is not None:
         rgb = bilinear_sample(texture, np.asarray(mesh.visual.uv, dtype=np.float64))
         return np.clip(np.round(rgb * 255.0), 0, 255).astype(np.uint8)
@@ -174,7 +182,7 @@ def _face_texture_colors(faces, face_ids, uv, face_tex_coords, texture, vertex_c
 
 def face_tex_coords(mesh) -> np.ndarray | None:
     """(F, 3, 2) texture coordinates per face corner of a textured ``trimesh.Trimesh``."""
-    if texture_image(mesh) is None:
+    if texture_source(mesh) is None:
         return None
     return np.asarray(mesh.visual.uv, dtype=np.float64)[np.asarray(mesh.faces)]
 

@@ -19,7 +19,7 @@ from i3dmm.contract.meshfile import (
     ply_declared_text,
     ply_header_counts,
 )
-from i3dmm.geometry.colors import texture_image
+from i3dmm.geometry.colors import texture_source
 from i3dmm.io.files import atomic_path, read_npz, write_npz
 
 __all__ = ["write_texture", "read_texture", "load_mesh", "write_mesh"]
@@ -58,7 +58,7 @@ def load_mesh(path: str | os.PathLike, scan: str = "?", process: bool = False):
         textures = _check_obj_texture(scan, path, data)
     if suffix == ".glb":
         textures = _check_glb_textures(scan, path, data)
-    if textures and texture_image(mesh) is None:
+    if textures and texture_source(mesh) is None:
         raise ScanError(
             scan,
             f"mesh file {name!r} declares the texture {textures[0]!r} but yields no texture "
@@ -176,13 +176,52 @@ def _write_textured_obj(path: Path, mesh) -> None:
 
 def write_texture(path: str | os.PathLike, face_uv, image, n_faces: int) -> None:
     """A head's texture file (npz): ``face_uv`` (F, 3, 2) float32 texture coordinates per face
-    corner, NaN for faces without texture, and ``image`` (H, W, 3) uint8 ((0, 0, 3): the scan
-    has no texture; its colours are the mesh's vertex colours)."""
+    corner, NaN for faces without texture, and ``image_png``, the texture image as PNG bytes
+    (lossless; an 8k RGB image is 0.2 GB raw). ``image``: (H, W, 3) uint8, or the PNG bytes
+    (N,) uint8 of ``read_texture(..., decode=False)``, or None: the scan has no texture (its
+    colours are the mesh's vertex colours; ``image_png`` empty)."""
     if face_uv is None or image is None:
-        face_uv, image = np.full((n_faces, 3, 2), np.nan), np.zeros((0, 0, 3), np.uint8)
-    write_npz(path, face_uv=np.asarray(face_uv, np.float32), image=np.asarray(image, np.uint8))
+        face_uv, png = np.full((n_faces, 3, 2), np.nan), np.zeros(0, np.uint8)
+    else:
+        png = np.asarray(image, np.uint8)
+        png = png if png.ndim == 1 else _png_bytes(png)
+    write_npz(path, face_uv=np.asarray(face_uv, np.float32), image_png=png)
 
 
-def read_texture(path: str | os.PathLike | None) -> dict | None:
-    """A texture file of :func:`write_texture` (None: no file)."""
-    return None if path is None else read_npz(path)
+def read_texture(path: str | os.PathLike | None, decode: bool = True) -> dict | None:
+    """A texture file of :func:`write_texture` as ``face_uv`` (F, 3, 2) and ``image``: (H, W, 3)
+    uint8, (0, 0, 3) without texture; ``decode=False``: the PNG bytes (N,) uint8, to copy
+    them to another texture file (None: no file)."""
+    if path is None:
+        return None
+    data = read_npz(path)
+    if "image_png" not in data or "face_uv" not in data:
+        raise ValueError(f"{os.fspath(path)!r} is not a texture file (face_uv, image_png)")
+    png = data["image_png"]
+    if decode:
+        png = _png_image(png) if png.size else np.zeros((0, 0, 3), np.uint8)
+    return {"face_uv": data["face_uv"], "image": png}
+
+
+def _png_bytes(image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 -> its PNG file (N,) uint8 (zlib level 1: 5 s for 8k, level 6 18 s for
+    a fifth less)."""
+    from io import BytesIO
+
+    from PIL import Image
+
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"texture image must have shape (H, W, 3), got {image.shape}")
+    buf = BytesIO()
+    Image.fromarray(image).save(buf, format="PNG", compress_level=1)
+    return np.frombuffer(buf.getbuffer(), np.uint8).copy()
+
+
+def _png_image(png: np.ndarray) -> np.ndarray:
+    """PNG bytes (N,) uint8 -> (H, W, 3) uint8."""
+    from io import BytesIO
+
+    from PIL import Image
+
+    with Image.open(BytesIO(png.tobytes())) as im:
+        return np.asarray(im.convert("RGB"))

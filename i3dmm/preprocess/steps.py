@@ -87,7 +87,8 @@ def read_lifted(scan: str, path: PathLike) -> tuple[np.ndarray, float]:
 class CropInput:
     """What :func:`i3dmm.preprocess.crop.crop_bust` takes, for one raw scan: the raw mesh
     (kept for its texture), its vertices (V, 3) and faces (F, 3) with duplicate vertices merged,
-    their RGB (V, 3) uint8, the 8 face landmarks (8, 3) in mesh units and mm per mesh unit."""
+    their RGB (V, 3) uint8, the 8 face landmarks (8, 3) in mesh units, mm per mesh unit and
+    the mesh's texture image (H, W, 3) uint8 (None: untextured, or not asked for)."""
 
     mesh: trimesh.Trimesh
     vertices: np.ndarray
@@ -95,6 +96,7 @@ class CropInput:
     colors: np.ndarray
     face: np.ndarray
     unit_mm: float
+    texture: np.ndarray | None = None
 
 
 def load_crop_input(
@@ -106,9 +108,14 @@ def load_crop_input(
 
     mesh = io.load_mesh(mesh_path, scan)
     lm, unit_mm = read_lifted(scan, lifted_path)
-    rgb = vertex_colors(mesh, grey=GREY) if colors else np.zeros(mesh.vertices.shape, np.uint8)
+    texture = texture_image(mesh) if colors else None  # decoded once: an 8k one is 0.2 GB
+    rgb = (
+        vertex_colors(mesh, grey=GREY, texture=texture)
+        if colors
+        else np.zeros(mesh.vertices.shape, np.uint8)
+    )
     v, f, c = merge_duplicates(mesh.vertices, mesh.faces, rgb, 1e-4 / unit_mm)
-    return CropInput(mesh, v, f, c, lm[:8] / unit_mm, unit_mm)
+    return CropInput(mesh, v, f, c, lm[:8] / unit_mm, unit_mm, texture)
 
 
 def run_crop(
@@ -133,7 +140,7 @@ def run_crop(
         tex = face_tex_coords(mesh)
         if tex is not None:
             tex = transfer_face_tex_coords(mesh.vertices, mesh.faces, tex, v, f, 1e-3 / unit_mm)
-        io.write_texture(out_texture, tex, texture_image(mesh), len(f))
+        io.write_texture(out_texture, tex, raw.texture, len(f))
     depth = below_chin(v, face) * unit_mm  # (V,) mm below the chin, head up axis
     height, end = float(np.ptp(depth)), float(depth.max())
     neck = (
@@ -360,7 +367,7 @@ def run_close(
     )
     io.write_mesh(out_head, closed)
     if out_texture is not None:
-        tex = io.read_texture(cropped_texture)
+        tex = io.read_texture(cropped_texture, decode=False)  # the image is copied as is
         uv = None
         if tex is not None and tex["image"].size:
             tol = 1e-3 / rec["mm_per_unit"]  # 1 micrometre in model units

@@ -125,7 +125,7 @@ def test_textured_scan_samples_keep_the_texture_detail(tmp_path):
         cropped_texture=tmp_path / "crop_texture.npz",
         out_texture=tmp_path / "texture.npz",
     )
-    tex = io.read_npz(tmp_path / "texture.npz")
+    tex = io.read_texture(tmp_path / "texture.npz")
     head = io.load_mesh(out["head"])
     textured = np.isfinite(tex["face_uv"]).all(axis=(1, 2))
     assert tex["face_uv"].shape == (len(head.faces), 3, 2) and tex["image"].shape == (256, 256, 3)
@@ -176,3 +176,30 @@ def test_bilinear_sample_never_copies_the_whole_texture_as_float():
     c = image[i : i + 2, j : j + 2].astype(np.float64) / 255
     want = (c[0, 0] * (1 - fx) + c[0, 1] * fx) * (1 - fy) + (c[1, 0] * (1 - fx) + c[1, 1] * fx) * fy
     np.testing.assert_allclose(out[0], want, atol=1e-5)
+
+
+def test_cropping_decodes_the_texture_once(tmp_path, monkeypatch):
+    """The decoded texture is held once per crop (an 8k RGB one is 0.2 GB as an array)."""
+    import i3dmm.geometry.colors as colors
+
+    checker_scan(tmp_path)
+    run_lift(
+        scan="c",
+        mesh_path=tmp_path / "mesh.obj",
+        landmarks_path=tmp_path / "landmarks.json",
+        cfg=LandmarkConfig(),
+        out=tmp_path / "lm.json",
+    )
+    decodes = []
+    decode = colors.rgb8_image
+    monkeypatch.setattr(colors, "rgb8_image", lambda im: decodes.append(im.size) or decode(im))
+    run_crop(
+        scan="c",
+        mesh_path=tmp_path / "mesh.obj",
+        lifted_path=tmp_path / "lm.json",
+        cfg=PreprocessConfig().crop,
+        out=tmp_path / "crop.ply",
+        out_texture=tmp_path / "crop_texture.npz",
+    )
+    assert decodes == [(256, 256)]
+    assert io.read_texture(tmp_path / "crop_texture.npz")["image"].shape == (256, 256, 3)

@@ -88,3 +88,29 @@ def test_a_truncated_textured_obj_with_seams_is_still_refused(tmp_path):
     path = write_obj(tmp_path, v + vt + f)
     with pytest.raises(ScanError, match="belong to no face"):
         io.load_mesh(path, scan="s")
+
+
+def test_a_texture_file_keeps_its_image_exactly_and_compressed(tmp_path):
+    yy, xx = np.mgrid[0:512, 0:512]
+    image = np.stack([xx // 2, yy // 2, (xx + yy) // 4], axis=2).astype(np.uint8)
+    face_uv = np.random.default_rng(0).random((100, 3, 2)).astype(np.float32)
+    io.write_texture(tmp_path / "t.npz", face_uv, image, 100)
+    tex = io.read_texture(tmp_path / "t.npz")
+    assert np.array_equal(tex["image"], image) and np.array_equal(tex["face_uv"], face_uv)
+    # PNG inside: an 8k RGB texture stored raw was 0.2 GB per file, twice per scan
+    assert (tmp_path / "t.npz").stat().st_size < 0.2 * image.nbytes
+    # the closing step copies the encoded image without decoding it
+    io.write_texture(
+        tmp_path / "u.npz", face_uv[:7], io.read_texture(tmp_path / "t.npz", False)["image"], 7
+    )
+    assert np.array_equal(io.read_texture(tmp_path / "u.npz")["image"], image)
+
+
+def test_a_texture_file_without_texture_and_a_foreign_npz(tmp_path):
+    io.write_texture(tmp_path / "t.npz", None, None, 5)
+    tex = io.read_texture(tmp_path / "t.npz")
+    assert tex["image"].shape == (0, 0, 3) and np.isnan(tex["face_uv"]).all()
+    assert tex["face_uv"].shape == (5, 3, 2)
+    io.write_npz(tmp_path / "other.npz", points=np.zeros(3))
+    with pytest.raises(ValueError, match="other.npz.*not a texture file"):
+        io.read_texture(tmp_path / "other.npz")

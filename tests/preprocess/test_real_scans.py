@@ -205,7 +205,7 @@ def test_lee_perry_smith_bust_becomes_a_closed_head_without_shoulders(tmp_path, 
     # a real neck is well under 16 cm wide; these shoulders are 43 cm
     head, _ = check_head(out, neck_width_mm=160.0)
     # the head keeps the scan's 1024^2 colour map on every face but the neck wall and patch
-    tex = io.read_npz(out / "texture.npz")
+    tex = io.read_texture(out / "texture.npz")
     assert tex["image"].shape == (1024, 1024, 3)
     textured = np.isfinite(tex["face_uv"]).all(axis=(1, 2))
     assert len(textured) == len(head.faces) and textured.mean() > 0.9
