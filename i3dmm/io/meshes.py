@@ -191,12 +191,15 @@ def write_texture(path: str | os.PathLike, face_uv, image, n_faces: int) -> None
 def read_texture(path: str | os.PathLike | None, decode: bool = True) -> dict | None:
     """A texture file of :func:`write_texture` as ``face_uv`` (F, 3, 2) and ``image``: (H, W, 3)
     uint8, (0, 0, 3) without texture; ``decode=False``: the PNG bytes (N,) uint8, to copy
-    them to another texture file (None: no file)."""
+    them to another texture file (None: no file). Files with the raw image (``image``, as
+    earlier versions wrote them) read as they are."""
     if path is None:
         return None
     data = read_npz(path)
-    if "image_png" not in data or "face_uv" not in data:
+    if "face_uv" not in data or not {"image_png", "image"} & set(data):
         raise ValueError(f"{os.fspath(path)!r} is not a texture file (face_uv, image_png)")
+    if "image_png" not in data:  # written raw before the PNG: (H, W, 3) uint8
+        return {"face_uv": data["face_uv"], "image": data["image"]}
     png = data["image_png"]
     if decode:
         png = _png_image(png) if png.size else np.zeros((0, 0, 3), np.uint8)

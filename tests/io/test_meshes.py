@@ -114,3 +114,16 @@ def test_a_texture_file_without_texture_and_a_foreign_npz(tmp_path):
     io.write_npz(tmp_path / "other.npz", points=np.zeros(3))
     with pytest.raises(ValueError, match="other.npz.*not a texture file"):
         io.read_texture(tmp_path / "other.npz")
+
+
+def test_a_texture_file_with_the_raw_image_of_earlier_versions_still_reads(tmp_path):
+    image = np.arange(48, dtype=np.uint8).reshape(4, 4, 3)
+    io.write_npz(tmp_path / "old.npz", face_uv=np.zeros((2, 3, 2), np.float32), image=image)
+    assert np.array_equal(io.read_texture(tmp_path / "old.npz")["image"], image)
+    io.write_texture(
+        tmp_path / "new.npz",
+        np.zeros((2, 3, 2)),
+        io.read_texture(tmp_path / "old.npz", False)["image"],
+        2,
+    )
+    assert np.array_equal(io.read_texture(tmp_path / "new.npz")["image"], image)
