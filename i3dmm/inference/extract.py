@@ -45,8 +45,9 @@ class ExtractConfig:
     #: A cell is refined if a corner is within ``band`` cell diagonals of the zero level.
     band: float = 1.5
     #: Distance (model units) beyond which the SDF is not metric (the training clamp t: the
-    #: network only learns that such points are at least t away). Levels whose refinement
-    #: threshold exceeds it refine every cell of the flagged parents; 0 = an exact SDF
+    #: network only learns that such points are at least t away). Where ``band`` cell
+    #: diagonals exceed it, a level refines the cells with a corner nearer than it, and every
+    #: cell where it is less than one cell diagonal; 0 = an exact SDF
     #: (analytic shapes); None = the clamp the model was trained with (``train.clamp_mm`` in
     #: that model's frame, recorded in its checkpoint), resolved by :func:`extract_model_mesh`.
     sdf_clamp: float | None = None
@@ -163,11 +164,13 @@ def sparse_grid(sdf_fn: SdfFn, cfg: ExtractConfig) -> tuple[np.ndarray, GridStat
     voxel = 2.0 * cfg.bound / r
     while stride > 1:
         n = v.shape[0] - 1
-        threshold = cfg.band * math.sqrt(3.0) * stride * voxel
-        if 0 < cfg.sdf_clamp <= threshold:  # saturated values say nothing at this cell size
-            cells = np.ones((n, n, n), dtype=bool)
-        else:
-            cells = _surface_cells(v, threshold)
+        diagonal = math.sqrt(3.0) * stride * voxel
+        threshold = cfg.band * diagonal
+        if 0 < cfg.sdf_clamp < threshold:
+            # Values beyond the clamp only say "at least the clamp away": refine up to it,
+            # while it is at least one cell diagonal; below that they say nothing here.
+            threshold = cfg.sdf_clamp if cfg.sdf_clamp >= diagonal else math.inf
+        cells = _surface_cells(v, threshold)
         # Points of the next (half-stride) grid inside flagged cells: 3x3x3 per cell.
         want = np.zeros((2 * n + 1,) * 3, dtype=bool)
         for a in range(3):

@@ -84,8 +84,28 @@ def test_clamped_sdf_like_a_trained_network_still_gives_the_dense_mesh():
     vs, fs, ss = extract_mesh(clamped, cfg)
     np.testing.assert_array_equal(np.sort(vd, axis=0), np.sort(vs, axis=0))
     assert len(fs) == len(fd) and ss.evaluations * 4 < sd.evaluations
-    # levels whose threshold (band x cell diagonal) exceeds the clamp were refined everywhere
+    # levels whose cell diagonal exceeds the clamp were refined everywhere
     assert ss.evaluations > 65**3
+
+
+@pytest.mark.parametrize("beyond", ["saturated", "growing"])
+def test_a_clamp_between_one_and_band_cell_diagonals_still_refines_sparsely(beyond):
+    # the demo's case: 64 cells, clamp 27 mm = 0.123 units, the last coarse level's cells
+    # 0.108 across: the clamp bounds the refinement instead of refining every cell
+    exact = sphere(radius=0.6)
+    t = 0.123
+
+    def trained(p):  # beyond the clamp a network says only "at least t away"
+        d = exact(p)
+        far = np.abs(d) > t
+        big = np.sign(d) * (t + (3.0 * (np.abs(d) - t) if beyond == "growing" else 0.0))
+        return np.where(far, big, d)
+
+    cfg = ExtractConfig(resolution=64, coarse_resolution=16, sdf_clamp=t)
+    vd, fd, sd = extract_mesh(trained, cfg, dense=True)
+    vs, fs, ss = extract_mesh(trained, cfg)
+    np.testing.assert_array_equal(np.sort(vd, axis=0), np.sort(vs, axis=0))
+    assert len(fs) == len(fd) and ss.evaluations < 0.5 * sd.evaluations
 
 
 def test_marching_cubes_rejects_grid_without_surface():
