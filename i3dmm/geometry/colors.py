@@ -229,6 +229,24 @@ def transfer_face_tex_coords(
     return out
 
 
+def texture_file_source(
+    face_texture: dict, vertex_colors: np.ndarray | None
+) -> dict[str, np.ndarray] | None:
+    """A preprocessed head's texture file (``face_uv`` (F, 3, 2), ``image`` (H, W, 3)) and its
+    vertex colours (V, 3) as keyword arguments of :func:`surface_colors`: ``face_tex_coords``
+    + ``texture`` (+ ``vertex_colors`` for the faces without texture); None when the file has
+    no image."""
+    if not np.asarray(face_texture["image"]).size:
+        return None
+    out = {
+        "face_tex_coords": np.asarray(face_texture["face_uv"], dtype=np.float64),
+        "texture": np.asarray(face_texture["image"]),
+    }
+    if vertex_colors is not None:
+        out["vertex_colors"] = vertex_colors
+    return out
+
+
 def mesh_color_source(mesh, face_texture: dict | None = None) -> dict[str, np.ndarray] | None:
     """The colour arrays of a ``trimesh.Trimesh`` as keyword arguments of
     :func:`surface_colors`: with ``face_texture`` (``face_uv`` (F, 3, 2) + ``image`` (H, W, 3),
@@ -236,14 +254,7 @@ def mesh_color_source(mesh, face_texture: dict | None = None) -> dict[str, np.nd
     the mesh's vertex colours for the faces without texture; else ``tex_coords`` +
     ``texture`` for a textured mesh, else ``vertex_colors``; None if it has no colour."""
     if face_texture is not None and np.asarray(face_texture["image"]).size:
-        out = {
-            "face_tex_coords": np.asarray(face_texture["face_uv"], dtype=np.float64),
-            "texture": np.asarray(face_texture["image"]),
-        }
-        colors = vertex_colors(mesh)
-        if colors is not None:
-            out["vertex_colors"] = colors
-        return out
+        return texture_file_source(face_texture, vertex_colors(mesh))
     texture = texture_image(mesh)
     if texture is not None:
         return {"tex_coords": np.asarray(mesh.visual.uv, dtype=np.float64), "texture": texture}

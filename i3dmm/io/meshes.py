@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,10 +20,17 @@ from i3dmm.contract.meshfile import (
     ply_declared_text,
     ply_header_counts,
 )
-from i3dmm.geometry.colors import texture_source
+from i3dmm.geometry.colors import texture_source, vertex_colors
 from i3dmm.io.files import atomic_path, read_npz, write_npz
 
-__all__ = ["write_texture", "read_texture", "load_mesh", "write_mesh"]
+__all__ = [
+    "write_texture",
+    "read_texture",
+    "load_mesh",
+    "write_mesh",
+    "MeshArrays",
+    "read_mesh_arrays",
+]
 
 
 def load_mesh(path: str | os.PathLike, scan: str = "?", process: bool = False):
@@ -66,6 +74,97 @@ def load_mesh(path: str | os.PathLike, scan: str = "?", process: bool = False):
             "indices in an OBJ); fix the file or remove the texture to use vertex colours",
         )
     return mesh
+
+
+@dataclass(frozen=True)
+class MeshArrays:
+    """A triangle mesh as arrays: ``vertices`` (V, 3) float64, ``faces`` (F, 3) int64 and
+    ``colors`` (V, 3) uint8 per vertex (None: the file has none)."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    colors: np.ndarray | None
+
+
+#: PLY scalar types -> numpy (little-endian).
+_PLY_TYPES = {
+    **dict.fromkeys(("float", "float32"), "<f4"),
+    **dict.fromkeys(("double", "float64"), "<f8"),
+    **dict.fromkeys(("uchar", "uint8"), "u1"),
+    **dict.fromkeys(("int", "int32"), "<i4"),
+    **dict.fromkeys(("uint", "uint32"), "<u4"),
+}
+
+
+def read_mesh_arrays(path: str | os.PathLike, scan: str = "?") -> MeshArrays:
+    """A mesh file's vertices, faces and vertex colours (:class:`MeshArrays`) without trimesh,
+    whose import (~0.9 s) costs a sample job more than its sampling: binary little-endian PLY
+    files of triangles with x, y, z and optional uchar red, green, blue (as the pipeline writes
+    its heads) are read by numpy, with :func:`load_mesh`'s checks for them (truncated file,
+    non-finite vertices, faces beyond the vertices); any other file through :func:`load_mesh`
+    (a textured one: colours sampled from the texture at the vertices)."""
+    path = Path(path)
+    if path.suffix.lower() == ".ply" and path.is_file():
+        arrays = _binary_ply_arrays(scan, str(path), path.read_bytes())
+        if arrays is not None:
+            return arrays
+    mesh = load_mesh(path, scan)
+    return MeshArrays(
+        np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64), vertex_colors(mesh)
+    )
+
+
+def _binary_ply_arrays(scan: str, name: str, data: bytes) -> MeshArrays | None:
+    """:class:`MeshArrays` of a binary little-endian triangle PLY (vertex x, y, z [, uchar
+    red, green, blue, ...]; face ``list uchar int``); None for any other layout."""
+    marker = b"end_header\n"
+    end = data.find(marker, 0, 1 << 16)
+    if not data.startswith(b"ply\n") or end < 0:
+        return None
+    lines = [ln.split() for ln in data[:end].decode("ascii", "replace").splitlines()]
+    if ["format", "binary_little_endian", "1.0"] not in lines:
+        return None
+    elements: list[tuple[str, int, list[list[str]]]] = []
+    for words in lines:
+        if words[:1] == ["element"] and len(words) == 3:
+            elements.append((words[1], int(words[2]), []))
+        elif words[:1] == ["property"] and elements:
+            elements[-1][2].append(words[1:])
+    if [e[0] for e in elements] != ["vertex", "face"]:
+        return None
+    (_, nv, vprops), (_, nf, fprops) = elements
+    if len(fprops) != 1 or fprops[0][:3] != ["list", "uchar", "int"]:
+        return None
+    if any(len(p) != 2 or p[0] not in _PLY_TYPES for p in vprops):
+        return None
+    names = [p[1] for p in vprops]
+    if names[:3] != ["x", "y", "z"]:
+        return None
+    vdt = np.dtype([(n, _PLY_TYPES[t]) for t, n in vprops])
+    fdt = np.dtype([("n", "u1"), ("i", "<i4", (3,))])
+    body = memoryview(data)[end + len(marker) :]
+    need = nv * vdt.itemsize + nf * fdt.itemsize
+    if len(body) < need:  # faces have at least 3 corners: shorter is cut off
+        raise ScanError(
+            scan,
+            f"mesh file {name!r}{ply_declared_text({'vertex': nv, 'face': nf})} but holds "
+            f"{len(body)} of their {need} bytes: the file is truncated",
+        )
+    if len(body) > need:  # polygons with more corners
+        return None
+    v = np.frombuffer(body, vdt, nv)
+    f = np.frombuffer(body, fdt, nf, offset=nv * vdt.itemsize)
+    if (f["n"] != 3).any():
+        return None
+    vertices = np.stack([v["x"], v["y"], v["z"]], axis=1).astype(np.float64)
+    faces = f["i"].astype(np.int64)
+    if nf == 0:
+        raise ScanError(scan, f"mesh file {name!r} is empty (no triangles)")
+    check_mesh_arrays(scan, name, vertices, faces)
+    rgb = ("red", "green", "blue")
+    has_rgb = all(c in names and vdt[c] == np.uint8 for c in rgb)
+    colors = np.stack([v[c] for c in rgb], axis=1) if has_rgb else None
+    return MeshArrays(vertices, faces, colors)
 
 
 def _load_one_mesh(

@@ -9,7 +9,8 @@ from i3dmm.contract import (
     ALL_LANDMARKS,
     ScanError,
 )
-from i3dmm.geometry.colors import GREY, mesh_color_source
+from i3dmm.geometry.colors import GREY, mesh_color_source, texture_file_source
+from i3dmm.io.meshes import MeshArrays
 from i3dmm.sampling.points import (
     KIND_CUBE,
     KIND_LANDMARK,
@@ -46,13 +47,23 @@ def sample_scan(
             lm,
             cfg,
             rng,
-            mesh_color_source(mesh, face_texture)
+            _color_source(mesh, face_texture)
             or {"vertex_colors": np.full((len(mesh.vertices), 3), GREY)},
             mm_per_unit,
             nthreads=nthreads,
         )
     except ValueError as exc:
         raise ScanError(scan, str(exc)) from exc
+
+
+def _color_source(mesh, face_texture: dict | None) -> dict[str, np.ndarray] | None:
+    """:func:`~i3dmm.geometry.colors.mesh_color_source` of a ``trimesh.Trimesh`` or of
+    :class:`~i3dmm.io.MeshArrays` (vertex colours only)."""
+    if not isinstance(mesh, MeshArrays):
+        return mesh_color_source(mesh, face_texture)
+    if face_texture is not None and np.asarray(face_texture["image"]).size:
+        return texture_file_source(face_texture, mesh.colors)
+    return None if mesh.colors is None else {"vertex_colors": mesh.colors}
 
 
 def _is_closed(mesh) -> bool:
@@ -68,11 +79,10 @@ def _is_closed(mesh) -> bool:
 
 def _edges_paired(faces: np.ndarray) -> bool:
     """Every edge of ``faces`` (F, 3) shared by exactly two of them."""
-    import trimesh
-
-    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    groups = trimesh.grouping.group_rows(edges, require_count=2)
-    return len(groups) * 2 == len(edges)
+    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1).astype(np.int64)
+    keys = edges[:, 0] * (int(edges.max(initial=0)) + 1) + edges[:, 1]
+    _, counts = np.unique(keys, return_counts=True)
+    return bool((counts == 2).all())
 
 
 def inside_cube(samples: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], int]:
@@ -107,7 +117,7 @@ def run_sample(
     from i3dmm import io
 
     log = logging.getLogger("i3dmm.sampling")
-    mesh = io.load_mesh(head_path, scan)
+    mesh = io.read_mesh_arrays(head_path, scan)
     try:
         landmarks = io.read_landmarks(landmarks_path)
     except (ValueError, TypeError) as exc:

@@ -127,3 +127,39 @@ def test_a_texture_file_with_the_raw_image_of_earlier_versions_still_reads(tmp_p
         2,
     )
     assert np.array_equal(io.read_texture(tmp_path / "new.npz")["image"], image)
+
+
+def _coloured_head(tmp_path, name="h.ply"):
+    import trimesh
+
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    rgb = (np.random.default_rng(0).random((len(mesh.vertices), 3)) * 255).astype(np.uint8)
+    mesh.visual.vertex_colors = np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], 1)
+    io.write_mesh(tmp_path / name, mesh)
+    return tmp_path / name
+
+
+def test_mesh_arrays_of_the_pipelines_ply_equal_the_trimesh_reading(tmp_path):
+    path = _coloured_head(tmp_path)
+    fast, mesh = io.read_mesh_arrays(path, "s"), io.load_mesh(path, "s")
+    np.testing.assert_array_equal(fast.vertices, mesh.vertices)
+    np.testing.assert_array_equal(fast.faces, mesh.faces)
+    np.testing.assert_array_equal(fast.colors, vertex_colors(mesh))
+    assert fast.vertices.dtype == np.float64 and fast.faces.dtype == np.int64
+
+
+def test_mesh_arrays_refuse_a_cut_ply_and_read_other_files_through_trimesh(tmp_path):
+    path = _coloured_head(tmp_path)
+    data = path.read_bytes()
+    (tmp_path / "cut.ply").write_bytes(data[: len(data) - 100])
+    with pytest.raises(ScanError, match="cut.ply.*truncated"):
+        io.read_mesh_arrays(tmp_path / "cut.ply", "s")
+    bad = bytearray(data)  # the last face's first corner beyond the vertices
+    bad[-12:-8] = np.int32(10**6).tobytes()
+    (tmp_path / "bad.ply").write_bytes(bytes(bad))
+    with pytest.raises(ScanError, match="faces refer to vertex 1000000"):
+        io.read_mesh_arrays(tmp_path / "bad.ply", "s")
+    body = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n"  # a quad, no colours
+    (tmp_path / "q.obj").write_text(body)
+    quad = io.read_mesh_arrays(tmp_path / "q.obj", "s")
+    assert quad.faces.shape == (2, 3) and quad.colors is None
