@@ -61,9 +61,8 @@ def _color_source(mesh, face_texture: dict | None) -> dict[str, np.ndarray] | No
     :class:`~i3dmm.io.MeshArrays` (vertex colours only)."""
     if not isinstance(mesh, MeshArrays):
         return mesh_color_source(mesh, face_texture)
-    if face_texture is not None and np.asarray(face_texture["image"]).size:
-        return texture_file_source(face_texture, mesh.colors)
-    return None if mesh.colors is None else {"vertex_colors": mesh.colors}
+    textured = None if face_texture is None else texture_file_source(face_texture, mesh.colors)
+    return textured or (None if mesh.colors is None else {"vertex_colors": mesh.colors})
 
 
 def _is_closed(mesh) -> bool:
