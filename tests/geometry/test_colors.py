@@ -91,24 +91,34 @@ def checker_scan(root, squares=32, size=256):
     (root / "landmarks.json").write_text(json.dumps(doc))
 
 
-def test_textured_scan_samples_keep_the_texture_detail(tmp_path):
-    checker_scan(tmp_path)
-    cfg = PreprocessConfig()
+def lifted_checker_scan(root):
+    """:func:`checker_scan` with its lifted landmarks (``root/lm.json``)."""
+    checker_scan(root)
     run_lift(
         scan="c",
-        mesh_path=tmp_path / "mesh.obj",
-        landmarks_path=tmp_path / "landmarks.json",
+        mesh_path=root / "mesh.obj",
+        landmarks_path=root / "landmarks.json",
         cfg=LandmarkConfig(),
-        out=tmp_path / "lm.json",
+        out=root / "lm.json",
     )
+
+
+def crop_checker_scan(root):
+    """The lifted checker scan cropped: ``root/crop.ply`` and ``root/crop_texture.npz``."""
     run_crop(
         scan="c",
-        mesh_path=tmp_path / "mesh.obj",
-        lifted_path=tmp_path / "lm.json",
-        cfg=cfg.crop,
-        out=tmp_path / "crop.ply",
-        out_texture=tmp_path / "crop_texture.npz",
+        mesh_path=root / "mesh.obj",
+        lifted_path=root / "lm.json",
+        cfg=PreprocessConfig().crop,
+        out=root / "crop.ply",
+        out_texture=root / "crop_texture.npz",
     )
+
+
+def test_textured_scan_samples_keep_the_texture_detail(tmp_path):
+    lifted_checker_scan(tmp_path)
+    crop_checker_scan(tmp_path)
+    cfg = PreprocessConfig()
     M = np.eye(4)
     M[:3, 3] = [0.0, -20.0, 0.0]
     io.write_json(tmp_path / "align.json", {"scan": "c", "matrix": M, "mm_per_unit": 250.0})
@@ -182,24 +192,10 @@ def test_cropping_decodes_the_texture_once(tmp_path, monkeypatch):
     """The decoded texture is held once per crop (an 8k RGB one is 0.2 GB as an array)."""
     import i3dmm.geometry.colors as colors
 
-    checker_scan(tmp_path)
-    run_lift(
-        scan="c",
-        mesh_path=tmp_path / "mesh.obj",
-        landmarks_path=tmp_path / "landmarks.json",
-        cfg=LandmarkConfig(),
-        out=tmp_path / "lm.json",
-    )
+    lifted_checker_scan(tmp_path)
     decodes = []
     decode = colors.rgb8_image
     monkeypatch.setattr(colors, "rgb8_image", lambda im: decodes.append(im.size) or decode(im))
-    run_crop(
-        scan="c",
-        mesh_path=tmp_path / "mesh.obj",
-        lifted_path=tmp_path / "lm.json",
-        cfg=PreprocessConfig().crop,
-        out=tmp_path / "crop.ply",
-        out_texture=tmp_path / "crop_texture.npz",
-    )
+    crop_checker_scan(tmp_path)
     assert decodes == [(256, 256)]
     assert io.read_texture(tmp_path / "crop_texture.npz")["image"].shape == (256, 256, 3)
