@@ -3,8 +3,8 @@
 #   snakemake --profile workflow/profiles/slurm            # whole pipeline
 #   snakemake --profile workflow/profiles/slurm ablations  # the ablation study
 # Per-scan rules become one small job each; training, fitting and extraction (and their ablation
-# copies) ask for a GPU (they use CUDA
-# when present, CPU otherwise). Adjust the partition names to your cluster.
+# copies) ask for a GPU (they use CUDA when present, CPU otherwise). Adjust the partition names
+# to your cluster.
 executor: slurm
 jobs: 100
 latency-wait: 60
