@@ -1,4 +1,5 @@
-"""Connected pieces of triangle meshes: labels, sub-meshes, the largest piece.
+"""Connected pieces of triangle meshes: labels, sub-meshes, the largest piece, and how many
+faces use each edge.
 
 Plain arrays: ``vertices`` (V, 3), ``faces`` (F, 3) int; faces sharing a vertex are connected.
 """
@@ -20,6 +21,15 @@ def face_pieces(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     graph = bmat([[None, adj], [adj.T, None]]).tocsr()
     _, labels = connected_components(graph, directed=False)
     return labels[: len(f)]
+
+
+def edge_uses(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The undirected edges of ``faces`` (F, 3), each once as (E, 2) int64 with the smaller
+    vertex id first (sorted rows), and how many faces use each (E,): 1 on an open boundary, 2
+    inside a closed surface, more at non-manifold edges."""
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    return np.unique(edges, axis=0, return_counts=True)
 
 
 def kept_faces(

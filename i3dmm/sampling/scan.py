@@ -10,6 +10,7 @@ from i3dmm.contract import (
     ScanError,
 )
 from i3dmm.geometry.colors import GREY, mesh_color_source, texture_file_source
+from i3dmm.geometry.pieces import edge_uses
 from i3dmm.io.meshes import MeshArrays
 from i3dmm.sampling.points import (
     KIND_CUBE,
@@ -78,10 +79,7 @@ def _is_closed(mesh) -> bool:
 
 def _edges_paired(faces: np.ndarray) -> bool:
     """Every edge of ``faces`` (F, 3) shared by exactly two of them."""
-    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1).astype(np.int64)
-    keys = edges[:, 0] * (int(edges.max(initial=0)) + 1) + edges[:, 1]
-    _, counts = np.unique(keys, return_counts=True)
-    return bool((counts == 2).all())
+    return bool((edge_uses(faces)[1] == 2).all())
 
 
 def inside_cube(samples: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], int]:

@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from i3dmm.contract import Camera
+from i3dmm.geometry.pieces import edge_uses
 
 #: Colours (RGB 0-255) of the defect marks.
 OPEN_EDGE_RGB = (230, 20, 20)
@@ -50,10 +51,9 @@ def pick_scans(sheet: pd.DataFrame, max_tiles: int) -> list[str]:
 def defect_vertices(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Vertex ids on open edges (one face) and on non-manifold edges (three or more faces) of
     ``faces`` (F, 3), duplicate faces counted once."""
-    f = np.unique(np.sort(np.asarray(faces), axis=1), axis=0)
-    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    e = e[e[:, 0] != e[:, 1]]
-    edges, counts = np.unique(e, axis=0, return_counts=True)
+    edges, counts = edge_uses(np.unique(np.sort(np.asarray(faces), axis=1), axis=0))
+    proper = edges[:, 0] != edges[:, 1]  # a degenerate face's collapsed edge is no edge
+    edges, counts = edges[proper], counts[proper]
     return np.unique(edges[counts == 1]), np.unique(edges[counts > 2])
 
 

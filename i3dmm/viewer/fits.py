@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from i3dmm import io
+from i3dmm.geometry.pieces import edge_uses
 from i3dmm.viewer.scans import Project, mesh_arrays, raw_landmarks, rows_or_none, scan_row
 
 #: Colour map of the distances: (position in [0, 1], RGB in [0, 1]) stops (viridis-like).
@@ -38,9 +39,7 @@ def colormap(values: np.ndarray, vmax: float) -> np.ndarray:
 def open_edge_points(vertices: np.ndarray, faces: np.ndarray, step: float) -> np.ndarray:
     """Points every ``step`` along the edges that only one face uses (the scan's open
     boundary: neck cut, holes) -> (P, 3); empty for a closed mesh."""
-    f = np.asarray(faces, dtype=np.int64)
-    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    uniq, counts = np.unique(edges, axis=0, return_counts=True)
+    uniq, counts = edge_uses(faces)
     open_edges = uniq[counts == 1]
     v = np.asarray(vertices, dtype=np.float64)
     a, b = v[open_edges[:, 0]], v[open_edges[:, 1]]
