@@ -128,7 +128,9 @@ def pixel_rays(camera: Camera, width: int, height: int) -> np.ndarray:
 def _cast(mesh, camera: Camera, width: int, height: int):
     """Cast one ray per pixel: directions (N, 3), hit distance (N,), triangle (N,) (-1 off the
     mesh), barycentric weights (N, 3) of the hit triangle's vertices; N = H * W, row-major."""
-    import open3d as o3d
+    from i3dmm.geometry.open3d_import import open3d
+
+    o3d = open3d()
 
     verts = np.asarray(mesh.vertices, dtype=np.float32)
     faces = np.asarray(mesh.faces, dtype=np.uint32)

@@ -141,7 +141,9 @@ class SurfaceQuery:
 
 
 def _scene(vertices: np.ndarray, faces: np.ndarray):
-    import open3d as o3d
+    from .open3d_import import open3d
+
+    o3d = open3d()
 
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
@@ -181,7 +183,9 @@ def _occupancy(scene, vertices, faces, q32, offset, face_ids, sign_rays: int, nt
     """Inside (N,) bool by ray parity: one ray decides where it agrees with the side of the
     closest face; the points where the two disagree (ray through an edge, closest point on an
     edge or vertex of a sharp fold) get the full vote of ``sign_rays`` rays."""
-    import open3d as o3d
+    from .open3d_import import open3d
+
+    o3d = open3d()
 
     q = o3d.core.Tensor(q32)
     occupied = scene.compute_occupancy(q, nthreads=nthreads, nsamples=1).numpy() > 0.5
@@ -215,7 +219,9 @@ def query_surface(
     Morton order (results still in input order); pass False for points already sorted so.
     Computation is in float32 (open3d's only query type).
     """
-    import open3d as o3d
+    from .open3d_import import open3d
+
+    o3d = open3d()
 
     vertices, faces = _check_mesh(vertices, faces)
     points = _check_points(points)

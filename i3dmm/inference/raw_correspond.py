@@ -27,7 +27,9 @@ from i3dmm.geometry.nearest import as_points
 def closest_on_mesh(query: np.ndarray, verts: np.ndarray, faces: np.ndarray):
     """Closest points of a triangle mesh: ``query`` (K, 3), ``verts`` (R, 3), ``faces`` (T, 3)
     -> (triangle ids (K,), barycentric coordinates (K, 3), distances (K,))."""
-    import open3d as o3d
+    from i3dmm.geometry.open3d_import import open3d
+
+    o3d = open3d()
 
     query, verts = as_points("query", query), as_points("verts", verts)
     faces = np.asarray(faces, dtype=np.int64)

@@ -78,7 +78,9 @@ def icp(source: FacePatch, target: FacePatch, cfg: AlignConfig) -> tuple[np.ndar
     ``cfg.refine_max_dist_mm``) / squared RMS point-to-plane residual (mm^-2),
     i.e. the inverse variance of the fit, large for two scans of one surface.
     """
-    import open3d as o3d
+    from i3dmm.geometry.open3d_import import open3d
+
+    o3d = open3d()
 
     reg = o3d.pipelines.registration
 

@@ -69,7 +69,9 @@ def cast_rays(
     vertices (V, 3), faces (F, 3) int, origins (N, 3), directions (N, 3) (need not be unit).
     Returns hit points (N, 3) (NaN where the ray misses) and a boolean hit mask (N,).
     """
-    import open3d as o3d
+    from i3dmm.geometry.open3d_import import open3d
+
+    o3d = open3d()
 
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces)

@@ -122,7 +122,9 @@ def run_sample(
     mm_per_unit = io.read_json(transform_path).get("mm_per_unit")
     if not isinstance(mm_per_unit, int | float) or not mm_per_unit > 0:
         raise ScanError(scan, f"transform {str(transform_path)!r}: no positive mm_per_unit")
-    import open3d  # noqa: F401  (imported here so that the logged rate excludes it)
+    from i3dmm.geometry.open3d_import import open3d
+
+    open3d()  # imported here so that the logged rate excludes it
 
     t0 = time.perf_counter()
     texture = io.read_texture(texture_path)
