@@ -54,14 +54,14 @@ def raw_scan_frame(folder: Path, proj: dict, scan: str, model, z_geo, acfg, trut
     """The raw scan of ``scan`` mapped to the reference with ``z_geo`` and its truth
     (:func:`i3dmm.apps.correspondence.raw_frame`); ``truth``: its truth arrays if already read."""
     from i3dmm.apps.common import raw_in_model_frame
-    from i3dmm.apps.correspondence import raw_frame
+    from i3dmm.apps.correspondence import exact_truth, raw_frame
 
     p = scan_paths(folder, proj, scan, folder / "unused")
     tf, raw = io.read_json(p["transform"]), io.load_mesh(p["raw"])
     truth = io.read_npz(p["truth"]) if truth is None else truth
     return raw_frame(model, z_geo, raw_in_model_frame(raw, tf), np.asarray(raw.faces),
                      truth["template_points"], io.read_landmarks(p["landmarks"]),
-                     float(tf["mm_per_unit"]), acfg)  # fmt: skip
+                     float(tf["mm_per_unit"]), acfg, exact_truth(truth, acfg))  # fmt: skip
 
 
 def chamfer(folder: Path, scan: str, mesh, ecfg: EvaluateConfig) -> dict[str, float]:

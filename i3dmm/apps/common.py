@@ -101,6 +101,10 @@ class AppsConfig:
     region: str = "face"
     #: Points without a counterpart within this template distance (mm) are not evaluated.
     max_template_gap_mm: float = 5.0
+    #: Source points on more than this share of hair that the template does not have (truth
+    #: ``extra_hair``, e.g. long hair beside the jaw, whose truth is the skin under it) are not
+    #: evaluated; 1.0 evaluates them too.
+    max_extra_hair: float = 0.05
     #: Fit vertices used per source in the correspondence evaluation (subsampled, seeded).
     max_points: int = 4000
     #: Square image size (pixels) of the figures' tiles, camera distance and field of view.
@@ -139,6 +143,8 @@ class AppsConfig:
             raise ValueError("apps.completion_radius must be > 0, completion_weight >= 0")
         if self.max_template_gap_mm <= 0 or self.max_points < 1:
             raise ValueError("apps.max_template_gap_mm must be > 0, max_points >= 1")
+        if not 0 <= self.max_extra_hair <= 1:
+            raise ValueError(f"apps.max_extra_hair must be in [0, 1], got {self.max_extra_hair}")
         self.recipe().check()
         self.mesh_extract().check()
         self.trace.check()

@@ -2,7 +2,8 @@
 shape, scored against the generator's template truth (mm): on the extracted fit vertices
 (:mod:`i3dmm.inference.correspond`, the supplementary's protocol) and on the raw scan vertices
 with their exact truth (:mod:`i3dmm.inference.raw_correspond`), each beside the rigid
-nearest-point baseline."""
+nearest-point baseline. Only source points whose truth is exact are evaluated: not on hair that
+the template does not have (:func:`exact_truth`)."""
 
 from __future__ import annotations
 
@@ -13,11 +14,27 @@ import numpy as np
 import pandas as pd
 
 from i3dmm.apps.common import AppsConfig, load_model, scan_inputs
+from i3dmm.geometry.nearest import nearest
 from i3dmm.geometry.regions import FaceRegion, face_mask
 from i3dmm.inference import correspond as cr
 from i3dmm.inference import raw_correspond as rc
 
 log = logging.getLogger(__name__)
+
+
+def exact_truth(truth, cfg: AppsConfig) -> np.ndarray:
+    """(R,) bool: the raw vertices whose truth is a point of their own surface, from the truth
+    arrays ``truth`` (``template_points`` (R, 3); NaN rows, e.g. debris, have none). Where the
+    truth has ``extra_hair`` (R,) (the generator's share of hair the template does not have,
+    such as long hair beside the jaw, whose template point is the skin under it), vertices with
+    more than ``cfg.max_extra_hair`` are left out too."""
+    ok = np.isfinite(np.asarray(truth["template_points"], np.float64)).all(axis=1)
+    if "extra_hair" in truth:
+        extra = np.asarray(truth["extra_hair"], np.float64)
+        if extra.shape != ok.shape:
+            raise ValueError(f"truth extra_hair {extra.shape} must be ({len(ok)},)")
+        ok &= extra <= cfg.max_extra_hair
+    return ok
 
 
 def evaluated(verts: np.ndarray, ok: np.ndarray, landmarks_model: np.ndarray, cfg: AppsConfig):
@@ -45,12 +62,14 @@ def fit_frame(
     landmarks_model: np.ndarray,
     mm_per_unit: float,
     cfg: AppsConfig,
+    exact: np.ndarray | None = None,
 ) -> cr.FitFrame:
     """Prepare one fit: reference coordinates, template truth, evaluated region, subsample.
 
     ``raw_model`` (R, 3) raw-scan vertices in the fit's model frame, ``raw_faces`` (T, 3),
     ``template_points`` (R, 3) their truth, ``landmarks_model`` (16, 3) the scan's landmarks
-    (model frame) for the face region.
+    (model frame) for the face region; ``exact`` (R,) bool (:func:`exact_truth`, None = all):
+    fit vertices whose nearest raw vertex is not exact are neither evaluated nor counterparts.
     """
     verts = np.asarray(fit_mesh.vertices, dtype=np.float64)
     if len(template_points) != len(raw_model):
@@ -58,9 +77,14 @@ def fit_frame(
             f"truth has {len(template_points)} template points for {len(raw_model)} raw vertices"
         )
     template, _ = cr.template_of(verts, raw_model, raw_faces, template_points)
-    mask = evaluated(verts, np.ones(len(verts), bool), landmarks_model, cfg)
+    fit_exact = None
+    if exact is not None:
+        _, idx = nearest(verts, raw_model)
+        fit_exact = np.asarray(exact, bool)[idx]
+    mask = evaluated(verts, np.ones(len(verts), bool) if fit_exact is None else fit_exact,
+                     landmarks_model, cfg)  # fmt: skip
     ref = cr.to_reference(model, z_geo, verts)
-    return cr.FitFrame(verts, ref, template, mask, float(mm_per_unit))
+    return cr.FitFrame(verts, ref, template, mask, float(mm_per_unit), fit_exact)
 
 
 def pair_row(source: str, target: str, errors: np.ndarray, **extra) -> dict:
@@ -90,20 +114,27 @@ def correspondence_evaluation(
 
 
 def raw_frame(model, z_geo, raw_model, raw_faces, template_points, landmarks_model,
-              mm_per_unit: float, cfg: AppsConfig) -> rc.RawFrame:  # fmt: skip
+              mm_per_unit: float, cfg: AppsConfig,
+              exact: np.ndarray | None = None) -> rc.RawFrame:  # fmt: skip
     """One scan's raw vertices ``raw_model`` (R, 3) (model frame), ``raw_faces`` (T, 3) and
     truth ``template_points`` (R, 3), mapped to the reference with ``z_geo``; the evaluated
-    region (``cfg.region``, from ``landmarks_model``) subsampled to ``cfg.max_points``."""
+    region (``cfg.region``, from ``landmarks_model``) of the vertices with a template point
+    (and ``exact`` (R,) bool, :func:`exact_truth`, where given; only exact vertices are true
+    counterparts) subsampled to ``cfg.max_points``."""
     verts = np.asarray(raw_model, dtype=np.float64)
     if len(template_points) != len(verts):
         raise ValueError(
             f"truth has {len(template_points)} template points for {len(verts)} raw vertices"
         )
-    mask = evaluated(verts, np.isfinite(template_points).all(axis=1), landmarks_model, cfg)
+    ok = np.isfinite(template_points).all(axis=1)
+    if exact is not None:
+        exact = np.asarray(exact, bool)
+        ok &= exact
+    mask = evaluated(verts, ok, landmarks_model, cfg)
     ref = cr.to_reference(model, z_geo, verts)
     faces = np.asarray(raw_faces, dtype=np.int64)
     return rc.RawFrame(verts, faces, ref, np.asarray(template_points, np.float64), mask,
-                       float(mm_per_unit))  # fmt: skip
+                       float(mm_per_unit), exact)  # fmt: skip
 
 
 def raw_evaluation(frames: dict[str, rc.RawFrame], cfg: AppsConfig):
@@ -130,17 +161,27 @@ def _frames(model, scans: dict[str, dict], cfg: AppsConfig, raw: bool = False) -
     frames = {}
     for scan, paths in scans.items():
         s = scan_inputs(paths)
-        truth = io.read_npz(paths["truth"])["template_points"]
+        arrays = io.read_npz(paths["truth"])
+        truth, exact = arrays["template_points"], exact_truth(arrays, cfg)
         faces = np.asarray(s["raw"].faces)
         mm = float(s["transform"]["mm_per_unit"])
         z_geo = s["codes"][0]
         if raw:
             frames[scan] = raw_frame(
-                model, z_geo, s["raw_model"], faces, truth, s["landmarks"], mm, cfg
+                model, z_geo, s["raw_model"], faces, truth, s["landmarks"], mm, cfg, exact
             )
         else:
             frames[scan] = fit_frame(
-                model, z_geo, s["mesh"], s["raw_model"], faces, truth, s["landmarks"], mm, cfg
+                model,
+                z_geo,
+                s["mesh"],
+                s["raw_model"],
+                faces,
+                truth,
+                s["landmarks"],
+                mm,
+                cfg,
+                exact,
             )
     return frames
 

@@ -111,7 +111,9 @@ class FitFrame:
 
     ``verts`` (V, 3) fit vertices (model frame), ``ref`` (V, 3) their reference coordinates,
     ``template`` (V, 3) their true template points (mm), ``mask`` (V,) bool evaluated region,
-    ``mm_per_unit`` millimetres per model unit of this scan.
+    ``mm_per_unit`` millimetres per model unit of this scan; ``exact`` (V,) bool (None = all):
+    the vertices whose truth is exact (not on hair that the template lacks), the only ones a
+    true counterpart may be and a source point evaluated.
     """
 
     verts: np.ndarray
@@ -119,6 +121,7 @@ class FitFrame:
     template: np.ndarray
     mask: np.ndarray
     mm_per_unit: float
+    exact: np.ndarray | None = None
 
     def __post_init__(self):
         check_frame(self)
@@ -129,14 +132,23 @@ def correspondence_errors(
 ) -> np.ndarray:
     """Errors (mm) of transferring the masked points of ``source`` to ``target`` -> (K,).
 
-    Points whose template point has no vertex of ``target`` within ``max_template_gap_mm``
-    (no counterpart, e.g. hair that the other scan lacks) are left out.
+    Points whose template point has no (exact) vertex of ``target`` within
+    ``max_template_gap_mm`` (no counterpart, e.g. hair that the other scan lacks) are left
+    out, and so are source points that are not exact.
     """
     if max_template_gap_mm <= 0:
         raise ValueError(f"max_template_gap_mm must be > 0, got {max_template_gap_mm}")
     m = np.asarray(source.mask, bool)
+    if source.exact is not None:
+        m &= np.asarray(source.exact, bool)
     pred = correspondences(source.ref[m], target.ref)
-    gap, gt = nearest(source.template[m], target.template)
+    cand = np.arange(len(target.verts))
+    if target.exact is not None:
+        cand = np.flatnonzero(target.exact)
+        if len(cand) == 0:
+            return np.zeros(0)
+    gap, j = nearest(source.template[m], target.template[cand])
+    gt = cand[j]
     keep = gap <= max_template_gap_mm
     err = np.linalg.norm(target.verts[pred] - target.verts[gt], axis=1) * target.mm_per_unit
     return err[keep]

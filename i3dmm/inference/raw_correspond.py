@@ -56,6 +56,8 @@ def check_frame(frame) -> None:
             raise ValueError(f"{kind}.{name} must be ({n}, 3)")
     if np.asarray(frame.mask).shape != (n,):
         raise ValueError(f"{kind}.mask must be ({n},)")
+    if frame.exact is not None and np.asarray(frame.exact).shape != (n,):
+        raise ValueError(f"{kind}.exact must be ({n},) or None")
     if not frame.mm_per_unit > 0:
         raise ValueError(f"{kind}.mm_per_unit must be > 0")
 
@@ -65,7 +67,10 @@ class RawFrame:
     """One raw scan prepared for the evaluation: ``verts`` (R, 3) raw vertices (model frame),
     ``faces`` (T, 3), ``ref`` (R, 3) their reference points, ``template`` (R, 3) their truth
     (mm; NaN rows for vertices without one, e.g. debris), ``mask`` (R,) bool the source
-    vertices evaluated, ``mm_per_unit`` of the scan's frame."""
+    vertices evaluated, ``mm_per_unit`` of the scan's frame; ``exact`` (R,) bool (None = all
+    with a template point): the vertices whose truth is a point of their own surface (not hair
+    that the template lacks, whose truth is the skin under it), the only ones a true
+    counterpart may lie on."""
 
     verts: np.ndarray
     faces: np.ndarray
@@ -73,20 +78,25 @@ class RawFrame:
     template: np.ndarray
     mask: np.ndarray
     mm_per_unit: float
+    exact: np.ndarray | None = None
 
     def __post_init__(self):
         check_frame(self)
 
-    def truth_faces(self) -> np.ndarray:
-        """The triangles whose three corners have a template point: (T', 3)."""
+    def truth_faces(self, exact: bool = False) -> np.ndarray:
+        """The triangles whose three corners have a template point (``exact``: and an exact
+        one): (T', 3)."""
         ok = np.isfinite(self.template).all(axis=1)
+        if exact and self.exact is not None:
+            ok &= np.asarray(self.exact, bool)
         return np.asarray(self.faces)[ok[np.asarray(self.faces)].all(axis=1)]
 
 
 def true_counterparts(template: np.ndarray, target: RawFrame) -> tuple[np.ndarray, np.ndarray]:
     """Where template points (K, 3) (mm) lie on ``target``: (K, 3) model-frame points and (K,)
-    template-space distances (mm) from the target's truth surface (large: no counterpart)."""
-    faces = target.truth_faces()
+    template-space distances (mm) from the target's exact truth surface (large: no
+    counterpart)."""
+    faces = target.truth_faces(exact=True)
     if len(faces) == 0:
         raise ValueError("the target has no triangle with template points on all corners")
     tri, bary, gap = closest_on_mesh(template, target.template, faces)
@@ -102,12 +112,16 @@ def raw_errors(
 
     The match is the closest point of the target's truth surface (its triangles with a
     template point on every corner, i.e. without debris) mapped to the reference, carried back
-    to the target's frame with its barycentric coordinates. Source vertices without a template
-    point, or whose counterpart lies more than ``max_template_gap_mm`` from the target's truth
-    surface (no counterpart, e.g. hair the other scan lacks), are left out."""
+    to the target's frame with its barycentric coordinates; the true counterpart lies on the
+    target's exact triangles (:meth:`RawFrame.truth_faces`). Source vertices without a template
+    point or not exact, or whose counterpart lies more than ``max_template_gap_mm`` from the
+    target's exact truth surface (no counterpart, e.g. hair the other scan lacks), are left
+    out."""
     if max_template_gap_mm <= 0:
         raise ValueError(f"max_template_gap_mm must be > 0, got {max_template_gap_mm}")
     m = np.asarray(source.mask, bool) & np.isfinite(source.template).all(axis=1)
+    if source.exact is not None:
+        m &= np.asarray(source.exact, bool)
     if not m.any():
         return np.zeros(0)
     gt, gap = true_counterparts(source.template[m], target)

@@ -67,3 +67,16 @@ def hair_weight(tpl: Template, hairstyle: str, u: np.ndarray, v: np.ndarray) -> 
     if hairstyle == "short":
         return m["short"]
     return m["short"] * (1 - m[hairstyle])
+
+
+def extra_hair(tpl: Template, hairstyle: str, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """How much each point is hair that the template's short hair does not have (0..1), (N,):
+    e.g. long hair hanging beside the jaw, whose template truth is the skin under it, a point
+    of another surface. 0 for short hair and caps; NaN ``(u, v)`` (debris) give 0."""
+    u, v = np.asarray(u, float), np.asarray(v, float)
+    ok = np.isfinite(u) & np.isfinite(v)
+    out = np.zeros(len(u))
+    if ok.any():
+        own = hair_weight(tpl, hairstyle, u[ok], v[ok])
+        out[ok] = np.clip(own - hair_weight(tpl, "short", u[ok], v[ok]), 0.0, 1.0)
+    return out

@@ -9,7 +9,7 @@ from i3dmm.contract import ALL_LANDMARKS, UNITS_TO_MM, Camera
 from i3dmm.synthetic.common import NECK_V, rotation_xyz
 from i3dmm.synthetic.dataset_spec import ScanSpec
 from i3dmm.synthetic.defects import ScanMesh, apply_defects, vertex_normals
-from i3dmm.synthetic.hair import hair_weight, waves
+from i3dmm.synthetic.hair import extra_hair, hair_weight, waves
 from i3dmm.synthetic.mesh import debris_blobs, ring_params, stitch_rings
 from i3dmm.synthetic.settings import SynthConfig
 from i3dmm.synthetic.shape import mean_subject
@@ -32,7 +32,7 @@ def make_scan(cfg: SynthConfig, tpl: Template, spec: ScanSpec, index: int, texel
 
     ``texels`` = (texel_B, texel_u) from the template. Returns a dict with ``mesh``
     (trimesh, raw coordinates), ``front`` (H, W, 3) uint8, ``landmarks`` (JSON document),
-    ``truth`` (JSON document) and ``truth_arrays`` (template_points, param_uv).
+    ``truth`` (JSON document) and ``truth_arrays`` (template_points, param_uv, extra_hair).
     """
     rng = np.random.default_rng([cfg.seed, 1, index])
     tilt = float(rng.uniform(*cfg.head_tilt_deg))
@@ -55,6 +55,9 @@ def make_scan(cfg: SynthConfig, tpl: Template, spec: ScanSpec, index: int, texel
     pose_info = {"pose": pose, "euler": euler, "R": R, "t": t, "tilt": tilt}
     debris = (n_surface, n_debris, n_debris_vertices)
     truth, arrays = _truth_record(spec, mesh, lm, lm_raw, pose_info, debris, counts)
+    arrays["extra_hair"] = extra_hair(
+        tpl, spec.hairstyle, mesh.param[:, 0], mesh.param[:, 1]
+    ).astype(np.float32)
     return {
         "mesh": raw_mesh,
         "front": front,

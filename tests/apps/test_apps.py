@@ -1,5 +1,7 @@
 """Applications: correspondences, their evaluation, annotation transfer, editing, sampling."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -437,10 +439,12 @@ def test_completion_keeps_the_chosen_hairstyle(checkpoint, tmp_path):
     assert io.read_image(tmp_path / "f.png").shape[1] == 2 * 16 + 3 * 2
 
 
-def test_correspondence_and_annotation_steps_on_files(checkpoint, tmp_path):
+def _sphere_scans(checkpoint, tmp_path, hair_t0=None):
+    """Two raw spheres (t0, t1) posed differently, one fit (training scan s0's codes) for both,
+    their truth; ``hair_t0`` (V,) is t0's ``extra_hair``, and where it exceeds 0.5 t0's
+    template truth is mirrored (z -> -z: another point of the sphere, as the skin under hair
+    is another point than the hair). -> (scans, truths, annotation outputs)."""
     from i3dmm import io
-    from i3dmm.apps.annotation import run_annotation
-    from i3dmm.apps.correspondence import run_correspondence
     from i3dmm.inference.extract import ExtractConfig, extract_model_mesh
     from i3dmm.model.checkpoint import load_checkpoint
 
@@ -477,7 +481,11 @@ def test_correspondence_and_annotation_steps_on_files(checkpoint, tmp_path):
         matrix = np.linalg.inv(pose)
         io.write_json(tmp_path / f"{name}_tf.json", {"matrix": matrix, "mm_per_unit": 100.0})
         io.write_json(tmp_path / f"{name}_lm.json", {"landmarks": lm})
-        io.write_npz(tmp_path / f"{name}.npz", template_points=sphere.vertices * 100.0)
+        arrays = {"template_points": sphere.vertices * 100.0}
+        if name == "t0" and hair_t0 is not None:
+            arrays["extra_hair"] = np.asarray(hair_t0, np.float32)
+            arrays["template_points"][hair_t0 > 0.5, 2] *= -1.0
+        io.write_npz(tmp_path / f"{name}.npz", **arrays)
         true_raw = lm @ pose[:3, :3].T + pose[:3, 3]
         io.write_json(tmp_path / f"{name}_truth.json", {"landmarks_3d": true_raw})
         scans[name] = {
@@ -490,6 +498,15 @@ def test_correspondence_and_annotation_steps_on_files(checkpoint, tmp_path):
         }
         truths[name] = tmp_path / f"{name}_truth.json"
         outs[name] = tmp_path / f"{name}_labels.ply"
+    return scans, truths, outs
+
+
+def test_correspondence_and_annotation_steps_on_files(checkpoint, tmp_path):
+    from i3dmm import io
+    from i3dmm.apps.annotation import run_annotation
+    from i3dmm.apps.correspondence import run_correspondence
+
+    scans, truths, outs = _sphere_scans(checkpoint, tmp_path)
     cfg = from_mapping(AppsConfig, dict(SMALL, region="head", max_points=500))
     summary = run_correspondence(
         model_path=checkpoint,
@@ -519,8 +536,34 @@ def test_correspondence_and_annotation_steps_on_files(checkpoint, tmp_path):
     # the fit is a sphere of radius ~0.5: snapping to the raw scan costs < ~ a vertex spacing
     assert len(table) == 32 and table.error_mm.max() < 5.0
     labelled = io.load_mesh(outs["t1"])
-    assert len(labelled.vertices) == len(sphere.vertices)
+    assert len(labelled.vertices) == len(io.load_mesh(scans["t1"]["raw"]).vertices)
     assert io.read_image(tmp_path / "a.png").shape[1] == 3 * 32 + 4 * 2
+
+
+def test_correspondence_leaves_out_hair_the_template_lacks(checkpoint, tmp_path):
+    """Source points on extra hair (truth ``extra_hair``) carry the truth of the skin under the
+    hair: with that truth elsewhere, they would dominate the errors; they are left out."""
+    from i3dmm.apps.correspondence import run_correspondence
+
+    z = trimesh.creation.icosphere(4, 0.5).vertices[:, 2]
+    hair = (z > 0.3).astype(np.float32)  # a cap of the sphere, a fifth of its area
+    cfg = from_mapping(AppsConfig, dict(SMALL, region="head", max_points=5000))
+    summaries = {}
+    for limit in (1.0, 0.05):
+        scans, _, _ = _sphere_scans(checkpoint, tmp_path, hair_t0=hair)
+        summaries[limit] = run_correspondence(
+            model_path=checkpoint,
+            scans=scans,
+            out_table=tmp_path / "c.csv",
+            out_png=tmp_path / "c.png",
+            out_json=tmp_path / "c.json",
+            cfg=dataclasses.replace(cfg, max_extra_hair=limit),
+        )
+    for key in ("i3dmm", "no_deformation"):
+        kept, left_out = summaries[1.0]["raw_vertices"][key], summaries[0.05]["raw_vertices"][key]
+        assert kept["p90"] > 10.0 and left_out["p90"] < 1e-3, key
+        assert left_out["n"] < kept["n"] - 0.05 * len(z)
+    assert summaries[0.05]["cross"]["p90"] < 1e-6 < 10.0 < summaries[1.0]["cross"]["p90"]
 
 
 def test_cli_sample_and_edit(checkpoint, tmp_path):

@@ -579,3 +579,36 @@ def test_defects_leave_the_truth_consistent(defective):
     assert ok.sum() > 0.9 * len(tp)
     on_tpl = S.surface_points(tpl, S.mean_subject(), "neutral", "short", uv[ok, 0], uv[ok, 1])
     assert np.linalg.norm(on_tpl - tp[ok], axis=1).max() < 8.0
+
+
+def test_extra_hair_marks_the_long_hair_whose_truth_is_the_skin_under_it(template):
+    """``extra_hair`` is 0 but on long hair beyond the template's short hair; there the raw
+    surface lies well off the subject's own short-hair surface at the vertex's (u, v) (its
+    template truth), elsewhere on it."""
+    cfg = S.SynthConfig(vertices=22000, texture_size=64, image_width=64, image_height=80)
+    texels = (np.zeros((1, 3)), np.zeros(1))
+    specs = {s.hairstyle: s for s in S.dataset_specs(cfg) if s.expression == "neutral"}
+    flat = (np.zeros((1, 3)), np.zeros(1))  # no hair clumps
+    for hairstyle in ("short", "cap1", "long"):
+        spec = specs[hairstyle]
+        scan = S.make_scan(cfg, template, spec, 0, texels)
+        extra, uv = scan["truth_arrays"]["extra_hair"], scan["truth_arrays"]["param_uv"]
+        verts = np.asarray(scan["mesh"].vertices, float)
+        assert extra.shape == (len(verts),) and extra.dtype == np.float32
+        assert 0.0 <= extra.min() and extra.max() <= 1.0
+        if hairstyle != "long":
+            assert not extra.any(), hairstyle
+            continue
+        pose = np.asarray(scan["truth"]["pose"], float)
+        canonical = (verts - pose[:3, 3]) @ pose[:3, :3]
+        ok = np.isfinite(uv).all(axis=1)
+        tilt = scan["truth"]["params"]["head_tilt_deg"]
+        own = S.surface_points(
+            template, spec.subject_params, spec.expression, "short", uv[ok, 0], uv[ok, 1],
+            None, flat, tilt,
+        )  # fmt: skip
+        off = np.linalg.norm(canonical[ok] - own, axis=1)
+        hair, bare = extra[ok] > 0.5, extra[ok] == 0
+        assert 0.03 < hair.mean() < 0.3
+        assert np.median(off[hair]) > 10.0 and np.percentile(off[hair], 5) > 3.0
+        assert np.median(off[bare]) < 1.0
