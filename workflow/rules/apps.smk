@@ -77,7 +77,9 @@ rule apps_correspondence:
     params:
         code=code_version("apps_correspondence"),
         scans=apps_truth_scans(),
-        cfg=apps_params("region", "max_template_gap_mm", "max_extra_hair", "max_points", "seed"),
+        cfg=apps_params(
+            "region", "max_template_gap_mm", "max_extra_hair", "max_points", "seed"
+        ),
     script:
         "../scripts/apps_correspondence.py"
 
