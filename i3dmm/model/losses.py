@@ -35,8 +35,11 @@ class LossWeights:
     #: w_r, latent L2 regulariser (official ``CodeRegularizationLambda``).
     latent: float = 1e-4
     #: Weight of the deformation-gradient term :func:`deformation_gradient_loss` (official
-    #: ``latentXYZGradientRegularizer``, 0 in the official specs.json; 0 = off).
-    deform_grad: float = 0.0
+    #: ``latentXYZGradientRegularizer``, 0 in the official specs.json and config/paper.yaml;
+    #: 0 = off). Ours 1e-3: on the demo it made the test fits' face correspondence better in
+    #: mean and both Chamfers smaller (bench/README.md, "fit_variants"), for about a third
+    #: more training time.
+    deform_grad: float = 1e-3
     #: t, symmetric SDF clamp (paper: 0.1).
     clamp: float = 0.1
 

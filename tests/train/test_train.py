@@ -153,7 +153,7 @@ def test_gradients_reach_every_latent_table_and_the_ear_point(spheres):
     assert g[covered].abs().sum() > 0  # the covered scan's learnable ear points are used
     others = [i for i in range(6) if i != covered]
     assert torch.all(g[others] == 0)  # visible ears use their annotations
-    assert set(terms) == {"sdf", "color", "deform", "latent", "landmark", "total"}
+    assert set(terms) == {"sdf", "color", "deform", "latent", "landmark", "deform_grad", "total"}
 
 
 def test_covered_ear_landmarks_follow_the_learnable_point(spheres):
@@ -194,7 +194,7 @@ def test_the_deformation_gradient_term_enters_the_step_and_lowers_itself(spheres
     rows = list(range(6))
     batch = gather_batch(data, rows, rows, 64, (0,), torch.device("cpu"))
     ids = index.ids(list(index.scans))
-    off = train_step(module, opt, batch, ids, LossWeights(), amp_dtype=None)
+    off = train_step(module, opt, batch, ids, LossWeights(deform_grad=0.0), amp_dtype=None)
     assert "deform_grad" not in off
     w = LossWeights(sdf=0.0, color=0.0, landmark=0.0, deform=0.0, latent=0.0, deform_grad=1.0)
     first = train_step(module, opt, batch, ids, w, amp_dtype=None)
@@ -360,7 +360,7 @@ def test_latent_term_is_w_r_times_the_mean_over_scans_of_the_code_norms(spheres)
     with torch.no_grad():
         z_geo, z_col = module.latents.codes(ids)
     expected_mean = (z_geo.norm(dim=1) + z_col.norm(dim=1)).mean().item()
-    w = LossWeights(sdf=0.0, color=0.0, landmark=0.0, deform=0.0, latent=1e-4)
+    w = LossWeights(sdf=0.0, color=0.0, landmark=0.0, deform=0.0, latent=1e-4, deform_grad=0.0)
     cfg = _cfg(latent_ramp_epochs=10)
     ramp = latent_ramp(cfg, 4)
     assert ramp == pytest.approx(0.5)  # official min(1, epoch / 100) with epochs from 1
@@ -388,7 +388,7 @@ def test_landmarks_enter_the_sdf_loss_with_target_zero(spheres):
         batch["sdf"] = module.model(batch["points"], z_geo, z_col)["sdf"]
         lms = fill_covered_ears(batch["landmarks"], module.ear_points[batch["scan_rows"]])
         at_lms = module.model(lms, z_geo, z_col)["sdf"].clamp(-0.1, 0.1)  # (6, 16)
-        w = LossWeights(color=0.0, landmark=0.0, deform=0.0, latent=0.0)
+        w = LossWeights(color=0.0, landmark=0.0, deform=0.0, latent=0.0, deform_grad=0.0)
         total, terms = module(batch, ids, w, 1.0)
     expected = at_lms.abs().sum(1) / (s + 16)
     assert expected.mean() > 1e-3  # untrained: the landmarks are off the zero level
