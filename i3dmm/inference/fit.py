@@ -81,8 +81,10 @@ class FitConfig:
     code_bound: float = 0.0
     #: Ours (0 = off): weight of a Gaussian prior from the trained latent tables, added for
     #: each code as prior x (z - mean)^T cov^-1 (z - mean) / D (i3dmm.model.prior.CodePrior;
-    #: per table the rows' mean and covariance, block diagonal) ...
-    prior: float = 0.0
+    #: per table the rows' mean and covariance, block diagonal). 3e-6 (ours) on the demo kept
+    #: the fits nearer the trained codes: face correspondence about 40% better than rigid
+    #: (bench/README.md, "fit_variants") ...
+    prior: float = 3e-6
     #: ... whose covariance gets prior_floor x the rows' mean variance on its diagonal: leaving
     #: the span of the trained rows costs 1 / prior_floor times more than moving within it.
     prior_floor: float = 0.01

@@ -6,12 +6,15 @@ latent tables, the landmark term. :func:`code_terms` builds them for
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 
 import numpy as np
 import torch
 
-from i3dmm.model.prior import COL_PARTS, GEO_PARTS, bound_parts_, code_priors
+from i3dmm.model.prior import COL_PARTS, GEO_PARTS, NoSpreadError, bound_parts_, code_priors
+
+log = logging.getLogger(__name__)
 
 CodeTerm = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -69,7 +72,10 @@ def code_terms(ckpt, landmarks, cfg, device="cpu") -> dict[str, CodeTerm]:
     the model frame; ValueError when missing)."""
     terms: dict[str, CodeTerm] = {}
     if cfg.prior > 0:
-        terms["prior"] = prior_term(ckpt, cfg.prior, cfg.prior_floor, device)
+        try:
+            terms["prior"] = prior_term(ckpt, cfg.prior, cfg.prior_floor, device)
+        except NoSpreadError as e:  # e.g. a model of one training scan: nothing to hold to
+            log.warning("fit.prior %g left out: %s", cfg.prior, e)
     if cfg.landmark > 0:
         if landmarks is None:
             raise ValueError("fit.landmark > 0 needs the scan's landmarks (samples 'landmarks')")

@@ -47,6 +47,10 @@ class CodePrior:
         return ((e @ self.precision.to(z)) * e).sum(-1).mean() / len(self.mean)
 
 
+class NoSpreadError(ValueError):
+    """The trained rows are all alike (e.g. a model of one training scan): no Gaussian."""
+
+
 def table_gaussian(rows: Sequence[torch.Tensor], floor: float) -> CodePrior:
     """The Gaussian of a code made of independent parts, one (N_k, D_k) table of trained rows
     per part -> :class:`CodePrior` of the (sum D_k)-d code.
@@ -68,7 +72,7 @@ def table_gaussian(rows: Sequence[torch.Tensor], floor: float) -> CodePrior:
     covs = [c.reshape(r.shape[1], r.shape[1]) for c, r in zip(covs, rows, strict=True)]
     mean_var = float(torch.cat([c.diagonal() for c in covs]).mean())
     if not mean_var > 0:
-        raise ValueError("the trained rows have no spread: a prior needs two different rows")
+        raise NoSpreadError("the trained rows have no spread: a prior needs two different rows")
     cov = torch.block_diag(*covs) + floor * mean_var * torch.eye(sum(r.shape[1] for r in rows))
     mean = torch.cat([r.mean(0) for r in rows])
     return CodePrior(mean.float(), torch.linalg.inv(cov).float())

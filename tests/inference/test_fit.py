@@ -105,6 +105,7 @@ def test_fit_checkpoint_starts_at_the_mean_codes_with_the_trained_weights():
     # the colour weight of the checkpoint is used: total = sdf + 0.5 colour + small terms
     h = res.history[0]
     assert h["total"] == pytest.approx(h["sdf"] + 0.5 * h["color"], rel=1e-2)
+    assert cfg.prior > 0 and "prior" not in h  # one training scan: no spread, no prior term
     rec = latents_record("s1", res, cfg)
     assert rec["scan"] == "s1" and rec["z_geo"].shape == (6,) and rec["config"]["iterations"] == 3
     with pytest.raises(ValueError, match="rgb"):
@@ -236,7 +237,9 @@ def test_prior_keeps_the_fit_near_the_training_codes():
     target = torch.tensor([0.2, 0.8, 0.3, -0.2, 0.1, 0.4])
     x, s, c = samples_of(model, target, torch.zeros(4))
     data = {"points": x, "sdf": s, "rgb": c}
-    base = FitConfig(iterations=60, samples_per_step=256, lr=2e-2, autocast=False, init="mean")
+    base = FitConfig(
+        iterations=60, samples_per_step=256, lr=2e-2, autocast=False, init="mean", prior=0.0
+    )
     free = fit_checkpoint(ckpt, data, base)
     held = fit_checkpoint(ckpt, data, FitConfig(**{**base.__dict__, "prior": 0.01}))
     assert "prior" in held.history[0] and "prior" not in free.history[0]
