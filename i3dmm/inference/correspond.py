@@ -140,7 +140,7 @@ def correspondence_errors(
         raise ValueError(f"max_template_gap_mm must be > 0, got {max_template_gap_mm}")
     m = np.asarray(source.mask, bool)
     if source.exact is not None:
-        m &= np.asarray(source.exact, bool)
+        m = m & np.asarray(source.exact, bool)  # a new array: the frame's mask stays as it is
     pred = correspondences(source.ref[m], target.ref)
     cand = np.arange(len(target.verts))
     if target.exact is not None:
