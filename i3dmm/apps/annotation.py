@@ -1,5 +1,5 @@
 """One-shot annotation transfer: the segmentation and landmarks drawn on one fit carried to
-every other fit through the reference shape, and on to its raw scan."""
+every other fit and raw scan through the reference shape."""
 
 from __future__ import annotations
 
@@ -20,20 +20,33 @@ log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
+class Annotation:
+    """The one-shot annotation of the source fit: labels (V,) of its vertices, their positions
+    (V, 3) (model frame) and reference coordinates (V, 3), and its landmarks (16, 3) in the
+    model frame and in reference space (NaN rows for covered ears)."""
+
+    labels: np.ndarray
+    verts: np.ndarray
+    ref: np.ndarray
+    landmarks: np.ndarray
+    landmarks_ref: np.ndarray
+
+
+@dataclass(frozen=True)
 class Annotated:
-    """One annotated target: labels of its fit vertices (V,), of its raw-scan vertices (R,),
-    transferred landmarks in the model frame snapped to the raw scan (16, 3)."""
+    """One annotated target: labels of its fit vertices (V,) and of its raw-scan vertices (R,),
+    the transferred landmarks (16, 3) on its raw scan (model frame) and, for comparison, the
+    source landmarks snapped to that raw scan by their own positions (no deformation)."""
 
     fit_labels: np.ndarray
     raw_labels: np.ndarray
     landmarks_model: np.ndarray
+    rigid_landmarks_model: np.ndarray
 
 
-def annotate_source(model, z_geo, fit_mesh, landmarks_model: np.ndarray):
-    """The one-shot annotation of the source fit, lifted to the reference shape.
-
-    Returns (labels (V,), reference coordinates of the fit vertices (V, 3), landmarks in
-    reference space (16, 3), NaN rows for covered ears)."""
+def annotate_source(model, z_geo, fit_mesh, landmarks_model: np.ndarray) -> Annotation:
+    """The one-shot annotation of the source fit (segments from ``landmarks_model`` (16, 3),
+    the source's landmarks in the model frame), lifted to the reference shape."""
     verts = np.asarray(fit_mesh.vertices, dtype=np.float64)
     labels = cr.annotate_segments(verts, landmarks_model)
     ref = cr.to_reference(model, z_geo, verts)
@@ -41,19 +54,30 @@ def annotate_source(model, z_geo, fit_mesh, landmarks_model: np.ndarray):
     lm_ref = np.full_like(lm, np.nan)
     ok = np.isfinite(lm).all(axis=1)
     lm_ref[ok] = cr.to_reference(model, z_geo, lm[ok])
-    return labels, ref, lm_ref
+    return Annotation(labels, verts, ref, lm, lm_ref)
 
 
 def annotate_target(
-    model, z_geo, fit_mesh, raw_model: np.ndarray, source_labels, source_ref, source_lm_ref
+    model, z_geo, fit_mesh, raw_model: np.ndarray, source: Annotation, tie: float = 0.0
 ) -> Annotated:
-    """Transfer the source annotation to one fit and on to its raw scan (nearest point)."""
+    """Transfer the source annotation to one fit and to its raw scan (``raw_model`` (R, 3),
+    model frame); ``tie`` (reference units) as in
+    :func:`i3dmm.inference.correspond.reference_match`.
+
+    Labels go to the fit, and from there to the raw scan by nearest point (the paper's route:
+    raw vertices far from the fit, e.g. shoulders below the crop, have no meaningful reference
+    coordinates). Landmarks go straight to the raw vertices mapped to the reference with the
+    fit's code ``z_geo`` (ours: on the demo 2.83 mm mean against 3.17 through the fit, with the
+    tie); the tie keeps them off raw vertices far from the annotated point."""
     verts = np.asarray(fit_mesh.vertices, dtype=np.float64)
+    raw_model = np.asarray(raw_model, dtype=np.float64)
     ref = cr.to_reference(model, z_geo, verts)
-    fit_labels = cr.transfer_values(source_labels, source_ref, ref)
+    raw_ref = cr.to_reference(model, z_geo, raw_model)
+    fit_labels = cr.transfer_values(source.labels, source.ref, ref, source.verts, verts, tie)
     raw_labels = fit_labels[nearest(raw_model, verts)[1]]
-    lm = cr.snap_to_scan(cr.transfer_landmarks(source_lm_ref, ref, verts), raw_model)
-    return Annotated(fit_labels, raw_labels, lm)
+    lm = cr.transfer_landmarks(source.landmarks_ref, raw_ref, raw_model, source.landmarks, tie)
+    rigid = cr.snap_to_scan(source.landmarks, raw_model)
+    return Annotated(fit_labels, raw_labels, lm, rigid)
 
 
 def landmark_errors(
@@ -100,16 +124,16 @@ def _error_table(tables: list[pd.DataFrame], source: str) -> pd.DataFrame:
     table = (
         pd.concat(tables, ignore_index=True)
         if tables
-        else pd.DataFrame(columns=["scan", "landmark", "error_mm"])
+        else pd.DataFrame(columns=["scan", "landmark", "error_mm", "method"])
     )
     table.insert(0, "source", source)
-    if len(table):
-        cross = table[table.scan != source]
+    for method, rows in table[table.scan != source].groupby("method", sort=False):
         log.info(
-            "landmark transfer error: mean %.2f mm, median %.2f mm over %d landmarks",
-            cross.error_mm.mean(),
-            cross.error_mm.median(),
-            len(cross),
+            "landmark transfer error (%s): mean %.2f mm, median %.2f mm over %d landmarks",
+            method,
+            rows.error_mm.mean(),
+            rows.error_mm.median(),
+            len(rows),
         )
     return table
 
@@ -130,7 +154,9 @@ def run_annotation(
     :func:`i3dmm.apps.correspondence.run_correspondence`, the source included). Writes each raw
     scan coloured by its transferred labels (``out_meshes`` scan -> PLY), a figure of the source
     fit and the labelled raw scans, and the landmark errors against ``truths`` (scan -> truth
-    JSON; may be empty). Returns the landmark error table."""
+    JSON; may be empty), each landmark transferred (``method`` i3dmm) and, beside it, the
+    source landmark snapped to the scan by its own position (``no_deformation``). Returns the
+    landmark error table."""
     from i3dmm import io
     from i3dmm.render import tile_images
 
@@ -138,20 +164,28 @@ def run_annotation(
         raise ValueError(f"annotation source {source!r} is not among the fitted scans")
     model = load_model(model_path, device).model
     src = scan_inputs(scans[source])
-    labels, ref, lm_ref = annotate_source(model, src["codes"][0], src["mesh"], src["landmarks"])
+    drawn = annotate_source(model, src["codes"][0], src["mesh"], src["landmarks"])
     size = 2 * cfg.image_size
-    tiles = [labelled(mesh_view(labelled_mesh(src["mesh"], labels), size), f"{source} (drawn)")]
+    tiles = [
+        labelled(mesh_view(labelled_mesh(src["mesh"], drawn.labels), size), f"{source} (drawn)")
+    ]
     tables = []
     for scan, paths in scans.items():
         s = src if scan == source else scan_inputs(paths)
-        ann = annotate_target(model, s["codes"][0], s["mesh"], s["raw_model"], labels, ref, lm_ref)
+        tie = cfg.annotation_tie_mm / float(s["transform"]["mm_per_unit"])
+        ann = annotate_target(model, s["codes"][0], s["mesh"], s["raw_model"], drawn, tie)
         raw_labelled = labelled_mesh(s["raw"], ann.raw_labels)
         io.write_mesh(out_meshes[scan], raw_labelled)
         img = annotated_view(raw_labelled, s["raw_model"], ann.landmarks_model, size, cfg)
         tiles.append(labelled(img, scan))
         if scan in truths:
             truth = io.read_json(truths[scan])
-            tables.append(landmark_errors(scan, ann.landmarks_model, truth, s["transform"]))
+            for method, lm in (
+                ("i3dmm", ann.landmarks_model),
+                ("no_deformation", ann.rigid_landmarks_model),
+            ):
+                errors = landmark_errors(scan, lm, truth, s["transform"])
+                tables.append(errors.assign(method=method))
     io.write_image(out_png, tile_images(tiles, cols=min(len(tiles), 4)))
     table = _error_table(tables, source)
     io.write_table(out_table, table)

@@ -70,6 +70,12 @@ class AppsConfig:
     texture_pairs: tuple[tuple[str, str], ...] = ()
     #: Scan whose fit carries the one-shot annotation; "" = the first test scan.
     annotation_source: str = ""
+    #: Ours (0 = the paper's nearest neighbour in reference space): where DeformNet folds
+    #: several parts of a head onto one region of the reference, the annotation transfer takes,
+    #: among the target points within this distance (mm) of the nearest one in reference space,
+    #: the one nearest the annotated point in the normalised frame
+    #: (i3dmm.inference.correspond.reference_match; bench/README.md, "landmark transfer").
+    annotation_tie_mm: float = 1.0
     #: Scan edited for the figures and the edit targets; "" = the first test scan.
     edit_scan: str = ""
     #: Edits written as meshes (see :mod:`i3dmm.apps.latent` for the syntax).
@@ -131,6 +137,8 @@ class AppsConfig:
         bad = [h for h in self.completion_hairstyles if h not in HAIRSTYLES]
         if bad:
             raise ValueError(f"apps.completion_hairstyles: unknown hairstyles {bad}")
+        if self.annotation_tie_mm < 0:
+            raise ValueError(f"apps.annotation_tie_mm must be >= 0, got {self.annotation_tie_mm}")
         if self.region not in ("face", "head"):
             raise ValueError(f"apps.region must be 'face' or 'head', got {self.region!r}")
         if self.image_size < 8 or self.distance <= 0 or not 0 < self.fov_deg < 180:

@@ -61,10 +61,13 @@ def variant_section(
 def transfer_medians(table: pd.DataFrame) -> dict[str, float]:
     """Median landmark transfer error (mm) of face and ear landmarks over the other scans.
 
-    table: columns source, scan, landmark, error_mm (``landmark_transfer.csv``); the source's
-    own row (identity transfer) and landmarks without truth (NaN) are left out.
+    table: columns source, scan, landmark, error_mm and method (``landmark_transfer.csv``;
+    only its ``i3dmm`` rows are used); the source's own row (identity transfer) and landmarks
+    without truth (NaN) are left out.
     """
     t = table[(table["source"] != table["scan"]) & np.isfinite(table["error_mm"])]
+    if "method" in t:
+        t = t[t["method"] == "i3dmm"]
     ear = t["landmark"].str.contains("_ear_")
     med = {"face_transfer_mm": t.loc[~ear, "error_mm"], "ear_transfer_mm": t.loc[ear, "error_mm"]}
     return {k: float(v.median()) if len(v) else float("nan") for k, v in med.items()}

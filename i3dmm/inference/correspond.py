@@ -16,7 +16,10 @@ neighbours (KD tree). On top of that:
   annotation" found by closest points). The error is ``|q - gt|`` in millimetres. A fit
   transferred to itself has error 0;
 - one-shot annotation transfer: per-vertex labels and landmarks on one fit -> reference space
-  -> every other fit -> the raw scans by nearest point.
+  -> every other fit and raw scan (its vertices mapped to the reference with its fit's code).
+
+Where DeformNet folds several parts of a head onto one region of the reference, the transfers
+break the tie by the points' own positions (:func:`reference_match`); the evaluation does not.
 
 Arrays are numpy float; points of a fit are in its model frame (the normalised frame of
 ``results/preprocessed/{scan}/transform.json``).
@@ -60,18 +63,68 @@ def correspondences(ref_a: np.ndarray, ref_b: np.ndarray) -> np.ndarray:
     return nearest(ref_a, ref_b)[1]
 
 
+#: Reference-space neighbours among which :func:`reference_match` breaks a tie.
+TIE_CANDIDATES = 64
+
+
+def reference_match(
+    query_ref: np.ndarray,
+    target_ref: np.ndarray,
+    query_x: np.ndarray | None = None,
+    target_x: np.ndarray | None = None,
+    tie: float = 0.0,
+) -> np.ndarray:
+    """Index (N,) int64 of each query point's match among the target points through the
+    reference: the target point nearest in reference space (``query_ref`` (N, 3),
+    ``target_ref`` (M, 3)).
+
+    DeformNet need not be one-to-one: where it folds several parts of a head onto one region of
+    the reference (on the demo's fits around the ears, raw vertices up to 56 mm apart land
+    within 2 mm of one reference point), the nearest one is arbitrary among them. With ``tie``
+    > 0 (reference units) and the points' own positions in one common frame (``query_x``
+    (N, 3), ``target_x`` (M, 3), e.g. the normalised model frame), the match is, among the
+    :data:`TIE_CANDIDATES` target points nearest in reference space, those within ``tie`` of the
+    nearest one, the one nearest the query's own position: the preimage that a search started
+    at the query point finds (ours; the paper takes the nearest, ``tie`` = 0).
+    """
+    from scipy.spatial import cKDTree
+
+    query_ref, target_ref = _points("query_ref", query_ref), _points("target_ref", target_ref)
+    if tie < 0:
+        raise ValueError(f"tie must be >= 0, got {tie}")
+    if tie == 0 or len(target_ref) == 1:
+        return nearest(query_ref, target_ref)[1]
+    if query_x is None or target_x is None:
+        raise ValueError("a tie > 0 needs the points' own positions query_x and target_x")
+    query_x, target_x = _points("query_x", query_x), _points("target_x", target_x)
+    if len(query_x) != len(query_ref) or len(target_x) != len(target_ref):
+        raise ValueError("query_x and target_x must have one row per reference point")
+    k = min(TIE_CANDIDATES, len(target_ref))
+    dist, idx = cKDTree(target_ref).query(query_ref, k=k, workers=1)  # (N, k), sorted
+    close = dist <= dist[:, :1] + tie
+    own = np.linalg.norm(target_x[idx] - query_x[:, None, :], axis=2)
+    own[~close] = np.inf
+    return idx[np.arange(len(idx)), np.argmin(own, axis=1)].astype(np.int64)
+
+
 def transfer_values(
-    values: np.ndarray, ref_source: np.ndarray, ref_target: np.ndarray
+    values: np.ndarray,
+    ref_source: np.ndarray,
+    ref_target: np.ndarray,
+    source_x: np.ndarray | None = None,
+    target_x: np.ndarray | None = None,
+    tie: float = 0.0,
 ) -> np.ndarray:
     """Per-point values (labels, colours) of a source onto target points through the reference.
 
     ``values`` (M, ...) one row per ``ref_source`` point (M, 3); ``ref_target`` (N, 3) ->
-    (N, ...): each target point takes the value of its nearest source point in reference space.
+    (N, ...): each target point takes the value of its match among the source points
+    (:func:`reference_match`; ``source_x`` (M, 3), ``target_x`` (N, 3) and ``tie`` as there).
     """
     values = np.asarray(values)
     if len(values) != len(ref_source):
         raise ValueError(f"values has {len(values)} rows for {len(ref_source)} source points")
-    return values[nearest(ref_target, ref_source)[1]]
+    return values[reference_match(ref_target, ref_source, target_x, source_x, tie)]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -255,16 +308,26 @@ def label_colors(labels: np.ndarray) -> np.ndarray:
 
 
 def transfer_landmarks(
-    landmarks_ref: np.ndarray, target_ref: np.ndarray, target_verts: np.ndarray
+    landmarks_ref: np.ndarray,
+    target_ref: np.ndarray,
+    target_verts: np.ndarray,
+    landmarks_x: np.ndarray | None = None,
+    tie: float = 0.0,
 ) -> np.ndarray:
-    """Landmarks given in reference space (L, 3) -> the target fit's vertices (L, 3) (model
-    frame of the target) by nearest neighbour in reference space; NaN rows stay NaN."""
+    """Landmarks given in reference space (L, 3) -> target vertices (L, 3) (the target's
+    model frame, ``target_verts`` (M, 3) with reference coordinates ``target_ref``) by
+    :func:`reference_match` (``landmarks_x`` (L, 3): the landmarks' own positions, for a
+    ``tie`` > 0); NaN rows stay NaN."""
     lm = np.asarray(landmarks_ref, dtype=np.float64).reshape(-1, 3)
     target_verts = _points("target_verts", target_verts)
     out = np.full_like(lm, np.nan)
     ok = np.isfinite(lm).all(axis=1)
+    if landmarks_x is not None:
+        landmarks_x = np.asarray(landmarks_x, dtype=np.float64).reshape(-1, 3)
+        ok &= np.isfinite(landmarks_x).all(axis=1)
+        landmarks_x = landmarks_x[ok]
     if ok.any():
-        out[ok] = target_verts[nearest(lm[ok], target_ref)[1]]
+        out[ok] = target_verts[reference_match(lm[ok], target_ref, landmarks_x, target_verts, tie)]
     return out
 
 

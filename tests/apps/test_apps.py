@@ -126,6 +126,26 @@ def test_label_transfer_and_landmark_snap():
     assert np.allclose(cr.snap_to_scan(out, moved), out, equal_nan=True)
 
 
+def test_reference_match_breaks_a_fold_by_position():
+    """Two parts of a target, 0.5 apart, folded onto one reference region: the nearest in
+    reference space is the wrong part; within the tie, the part at the query's position wins."""
+    rng = np.random.default_rng(0)
+    ref_q = rng.uniform(-0.1, 0.1, (40, 3))
+    x_q = ref_q + np.array([0.5, 0.0, 0.0])  # the query part, where it is in the model frame
+    near = ref_q + rng.normal(0, 1e-3, ref_q.shape)  # the right counterpart: 1e-3 off in ref
+    wrong = ref_q + rng.normal(0, 1e-4, ref_q.shape)  # a folded part: nearer in reference space
+    target_ref = np.vstack([near, wrong])
+    target_x = np.vstack([x_q + 0.01, ref_q - np.array([0.5, 0.0, 0.0])])
+    plain = cr.reference_match(ref_q, target_ref)
+    assert (plain >= 40).mean() > 0.9  # the fold wins without the tie
+    tied = cr.reference_match(ref_q, target_ref, x_q, target_x, tie=0.01)
+    assert np.array_equal(tied, np.arange(40))
+    lm = cr.transfer_landmarks(ref_q[:3], target_ref, target_x, x_q[:3], tie=0.01)
+    assert np.allclose(lm, target_x[:3])
+    with pytest.raises(ValueError, match="own positions"):
+        cr.reference_match(ref_q, target_ref, tie=0.01)
+
+
 def test_annotate_segments_regions():
     lm = np.array(
         [
@@ -534,7 +554,8 @@ def test_correspondence_and_annotation_steps_on_files(checkpoint, tmp_path):
         cfg=cfg,
     )
     # the fit is a sphere of radius ~0.5: snapping to the raw scan costs < ~ a vertex spacing
-    assert len(table) == 32 and table.error_mm.max() < 5.0
+    assert len(table) == 64 and table.error_mm.max() < 5.0
+    assert (table.groupby("method").size() == 32).all()
     labelled = io.load_mesh(outs["t1"])
     assert len(labelled.vertices) == len(io.load_mesh(scans["t1"]["raw"]).vertices)
     assert io.read_image(tmp_path / "a.png").shape[1] == 3 * 32 + 4 * 2

@@ -72,10 +72,11 @@ def test_table_means_face_region_and_bolds_the_best():
 def test_truth_rows_take_medians_without_the_identity_transfer():
     transfer = pd.DataFrame(
         {
-            "source": ["a", "a", "a", "a", "a"],
-            "scan": ["a", "b", "b", "b", "c"],
-            "landmark": ["nose_tip", "nose_tip", "chin", "left_ear_top", "left_ear_top"],
-            "error_mm": [100.0, 2.0, 4.0, 5.0, float("nan")],
+            "source": ["a", "a", "a", "a", "a", "a"],
+            "scan": ["a", "b", "b", "b", "c", "b"],
+            "landmark": ["nose_tip", "nose_tip", "chin", "left_ear_top", "left_ear_top", "chin"],
+            "error_mm": [100.0, 2.0, 4.0, 5.0, float("nan"), 50.0],
+            "method": ["i3dmm"] * 5 + ["no_deformation"],
         }
     )
     assert transfer_medians(transfer) == {"face_transfer_mm": 3.0, "ear_transfer_mm": 5.0}

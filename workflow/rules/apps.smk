@@ -118,7 +118,7 @@ rule apps_annotation:
         scans=TEST_SCANS,
         truth_scans=apps_truth_scans() if apps_has_truth() else [],
         source=apps_scan("annotation_source"),
-        cfg=apps_params("image_size"),
+        cfg=apps_params("image_size", "annotation_tie_mm"),
     script:
         "../scripts/apps_annotation.py"
 
