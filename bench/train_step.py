@@ -6,7 +6,11 @@ For the demo and the paper model sizes this measures, in one run:
   executed (the per-point matmuls actually run: the per-scan latent part of a layer is
   computed once per scan, see i3dmm.model.networks);
 - ceiling A: the same per-point layer shapes as bare bf16 matmuls (forward + both backward
-  products, same row count), ceiling B: one 4096 x 4096 x 4096 bf16 matmul.
+  products, same row count; with the deformation-gradient term also DeformNet's layers on the
+  term's rows, three products each: its input-gradient pass and that pass's backward, which
+  "executed" counts too), ceiling B: one 4096 x 4096 x 4096 bf16 matmul.
+
+The loss weights are the config's ``train.loss`` (``--loss KEY=VALUE`` overrides one).
 Step and ceiling A are timed in turn ``--repeat`` times and the best of each is kept (the
 machine is shared, so load changes hit both alike).
 
@@ -17,16 +21,18 @@ time, grouped into matmuls, the other ops of the forward and backward passes, an
 optimiser), i.e. where the time that the matmuls do not use goes.
 
     .venv/bin/python bench/train_step.py [--threads 2] [--repeat 5] [--precision auto]
-        [--only demo] [--profile]
+        [--only demo] [--profile] [--loss deform_grad_every=4]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
 import torch
+import yaml
 
 from i3dmm.config import from_mapping, load_yaml
 from i3dmm.model.latents import LatentTables
@@ -95,7 +101,14 @@ def interleaved_best(fns: list, repeat: int) -> list[float]:
 
 
 def bench(
-    name: str, model_cfg: ModelConfig, k: int, s: int, repeat: int, amp, profile: bool = False
+    name: str,
+    model_cfg: ModelConfig,
+    k: int,
+    s: int,
+    repeat: int,
+    amp,
+    profile: bool = False,
+    weights: LossWeights | None = None,
 ) -> dict:
     model = I3DMM(model_cfg, seed=0)
     latents = LatentTables(k, 4, 4, 3, model_cfg, seed=1)
@@ -118,13 +131,16 @@ def bench(
         "col_id": torch.arange(k),
         "col_h": torch.arange(k) % 3,
     }
-    weights = LossWeights()
+    weights = weights or LossWeights()
     counts = parameter_counts(model)
     n_pts = k * s
     rows = {"deform_net": k * (s + 16), "ref_net": k * (s + 16), "color_net": n_pts}
     layers = [
         (rows[net], i, o, g) for net in rows for i, o, g in point_layer_shapes(getattr(model, net))
     ]
+    grad_rows = k * len(range(0, s, weights.deform_grad_every)) if weights.deform_grad > 0 else 0
+    if grad_rows:  # the gradient term: DeformNet's input-gradient pass and its backward
+        layers += [(grad_rows, i, o, True) for i, o, _ in point_layer_shapes(model.deform_net)]
     exec_flops = sum(2 * m * i * o * (3 if g else 2) for m, i, o, g in layers)
     ceil_flops, ceil_run = matmul_ceiling(layers, amp or torch.float32)
     step_s, ceil_s = interleaved_best(
@@ -142,6 +158,8 @@ def bench(
         "dtype": str(amp or torch.float32),
         "params": counts,
         "batch": f"{k} scans x {s} samples",
+        "loss": dataclasses.asdict(weights),
+        "deform_grad_rows": grad_rows,
         "step_s": step_s,
         "step_fp32_s": fp32_s,
         "points_per_s": n_pts / step_s,
@@ -189,6 +207,13 @@ def main() -> None:
     ap.add_argument("--only", choices=["demo", "paper"], help="run one configuration")
     ap.add_argument("--precision", choices=["auto", "bf16", "fp32"], default="auto")
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument(
+        "--loss",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override of the config's train.loss, e.g. deform_grad_every=4",
+    )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     amp = autocast_dtype(args.precision, "cpu")
@@ -203,7 +228,10 @@ def main() -> None:
             k, s = train_cfg.scans_per_batch, train_cfg.samples_per_scan
         else:
             k, s = args.paper_scans, args.paper_samples
-        results.append(bench(name, model_cfg, k, s, args.repeat, amp, args.profile))
+        loss = {**(cfg.get("train") or {}).get("loss", {})}
+        loss |= {key: yaml.safe_load(v) for key, v in (a.split("=", 1) for a in args.loss)}
+        weights = from_mapping(LossWeights, loss, prefix="train.loss.")
+        results.append(bench(name, model_cfg, k, s, args.repeat, amp, args.profile, weights))
         print(json.dumps(results[-1], indent=1), flush=True)
     a = torch.randn(4096, 4096, dtype=amp or torch.float32)
     big_s = best_time(lambda: a @ a, args.repeat)

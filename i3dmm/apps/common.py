@@ -203,12 +203,13 @@ def shade_render(render, camera, trace: TraceConfig) -> tuple[np.ndarray, np.nda
     return geo, col
 
 
-def recolored(model, mesh, z_geo, z_col, device="cpu"):
+def recolored(model, mesh, z_geo, z_col, device="cpu", autocast: bool = False):
     """A model-frame mesh of geometry code ``z_geo`` with the ColorNet colours of ``z_col`` at
-    its vertices (a new ``trimesh.Trimesh``): a colour edit without a new extraction."""
+    its vertices (a new ``trimesh.Trimesh``): a colour edit without a new extraction
+    (``autocast`` as ``extract.autocast``, for the colours an extraction would give)."""
     from i3dmm.inference.extract import colored_mesh, model_fns, vertex_colors
 
-    _, color_fn = model_fns(model, z_geo, z_col, device=device)
+    _, color_fn = model_fns(model, z_geo, z_col, device=device, autocast=autocast)
     return colored_mesh(mesh.vertices, mesh.faces, vertex_colors(color_fn, mesh.vertices))
 
 

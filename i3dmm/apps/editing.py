@@ -105,7 +105,8 @@ def run_edits(
 ) -> None:
     """Each edit of ``specs`` applied (alone) to a fitted scan -> a coloured mesh (model frame)
     per edit, and a figure: the fit (``mesh_path``: its mesh), then every edit (colour and
-    geometry renders)."""
+    geometry renders). An edit that leaves the geometry code as it is recolours the fit's mesh
+    (``mesh_path``, extracted with the same ``extract_cfg``) instead of extracting it again."""
     from i3dmm import io
     from i3dmm.inference.extract import extract_model_mesh
     from i3dmm.render import tile_images
@@ -120,7 +121,10 @@ def run_edits(
     tiles = [[labelled(col, "fit"), geo]]
     for spec, out in zip(specs, out_meshes, strict=True):
         g, c = edit_fit(space, zg, zc, [spec])
-        mesh, _ = extract_model_mesh(ckpt.model, g, c, extract_cfg, device)
+        if fit_mesh is not None and torch.equal(g, zg):
+            mesh = recolored(ckpt.model, fit_mesh, g, c, device, extract_cfg.autocast)
+        else:
+            mesh, _ = extract_model_mesh(ckpt.model, g, c, extract_cfg, device)
         io.write_mesh(out, mesh)
         geo, col = render_codes(ckpt.model, g, c, cfg, yaw_deg=20, device=device, mesh=mesh)
         tiles.append([labelled(col, spec), geo])

@@ -40,6 +40,10 @@ class LossWeights:
     #: mean and both Chamfers smaller (bench/README.md, "fit_variants"), for about a third
     #: more training time.
     deform_grad: float = 1e-3
+    #: The deformation-gradient term on every k-th sample of each scan (1 = all, the official
+    #: code); its double backward through DeformNet costs about as much as the rest of
+    #: DeformNet's work, so k > 1 spares most of it.
+    deform_grad_every: int = 1
     #: t, symmetric SDF clamp (paper: 0.1).
     clamp: float = 0.1
 

@@ -129,3 +129,7 @@ class TrainConfig:
             raise ValueError(f"train.clamp_mm must be > 0 or null, got {self.clamp_mm}")
         if self.loss.clamp <= 0:
             raise ValueError(f"train.loss.clamp must be > 0, got {self.loss.clamp}")
+        if self.loss.deform_grad_every < 1:
+            raise ValueError(
+                f"train.loss.deform_grad_every must be >= 1, got {self.loss.deform_grad_every}"
+            )

@@ -54,21 +54,36 @@ class TrainModule(nn.Module):
         samples (``train.landmark_scans``): their landmarks alone join the pairwise term.
         """
         z_all, z_col = self.latents.codes(dict(ids))
-        points = batch["points"]
+        points, sdf, rgb = batch["points"], batch["sdf"], batch["rgb"]
         k = points.shape[0]  # scans with samples; any further rows: landmark-only scans
         z_geo, z_col = z_all[:k], z_col[:k]
-        if weights.deform_grad > 0:  # the gradient term differentiates delta by the points
-            points = points.detach().requires_grad_(True)
         s = points.shape[1]
         lms_all = fill_covered_ears(batch["landmarks"], self.ear_points[batch["scan_rows"]])
         lms = lms_all[:k]
-        x = torch.cat([points, lms], dim=1)  # (B, S + 16, 3)
-        delta = self.model.deform(x, z_geo)
         grad_term = None
-        if weights.deform_grad > 0:  # official: on the S samples, not the landmarks
-            grad_term = deformation_gradient_loss(points, delta[:, :s])
+        every = weights.deform_grad_every
+        if weights.deform_grad > 0 and every > 1 and s > 1:
+            # The term on every k-th sample: those first (the per-point losses are means, so
+            # the order does not matter), through their own DeformNet pass, so that the double
+            # backward covers them alone.
+            order = gradient_first(s, every, points.device)
+            points, sdf, rgb = points[:, order], sdf[:, order], rgb[:, order]
+            n = len(range(0, s, every))
+            head = points[:, :n].detach().requires_grad_(True)
+            delta_head = self.model.deform(head, z_geo)
+            grad_term = deformation_gradient_loss(head, delta_head)
+            rest = torch.cat([points[:, n:], lms], dim=1)
+            x = torch.cat([head, rest], dim=1)  # (B, S + 16, 3)
+            delta = torch.cat([delta_head, self.model.deform(rest, z_geo)], dim=1)
+        else:
+            if weights.deform_grad > 0:  # the gradient term differentiates delta by the points
+                points = points.detach().requires_grad_(True)
+            x = torch.cat([points, lms], dim=1)  # (B, S + 16, 3)
+            delta = self.model.deform(x, z_geo)
+            if weights.deform_grad > 0:  # official: on the S samples, not the landmarks
+                grad_term = deformation_gradient_loss(points, delta[:, :s])
         x_ref = x + delta
-        sdf_gt = torch.cat([batch["sdf"], batch["sdf"].new_zeros(lms.shape[:2])], dim=1)
+        sdf_gt = torch.cat([sdf, sdf.new_zeros(lms.shape[:2])], dim=1)
         lm_ref = x_ref[:, s:]
         if len(lms_all) > k:  # landmark-only scans join the pairwise term
             extra = lms_all[k:]
@@ -80,7 +95,7 @@ class TrainModule(nn.Module):
             self.model.reference_sdf(x_ref),
             sdf_gt,
             self.model.color(x_ref[:, :s], z_col),
-            batch["rgb"],
+            rgb,
             delta,
             z_geo,
             z_col,
@@ -88,6 +103,14 @@ class TrainModule(nn.Module):
             latent_ramp=latent_ramp,
             deform_grad=grad_term,
         )
+
+
+def gradient_first(samples: int, every: int, device=None) -> torch.Tensor:
+    """A permutation (samples,) long of the sample indices: every ``every``-th sample (0,
+    every, 2 every, ...) first, then the others in their order."""
+    idx = torch.arange(samples, device=device)
+    pick = idx % every == 0
+    return torch.cat([idx[pick], idx[~pick]])
 
 
 def train_step(

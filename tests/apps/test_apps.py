@@ -312,7 +312,7 @@ SMALL = dict(
 )
 
 
-def test_sampling_and_edit_steps_write_their_files(checkpoint, tmp_path):
+def test_sampling_and_edit_steps_write_their_files(checkpoint, tmp_path, monkeypatch):
     from i3dmm import io
     from i3dmm.apps.editing import run_edit, run_edits
     from i3dmm.apps.samples import run_sampling
@@ -370,6 +370,37 @@ def test_sampling_and_edit_steps_write_their_files(checkpoint, tmp_path):
         out_png=tmp_path / "o.png",
     )
     assert io.read_image(tmp_path / "o.png").shape[:2] == (16 * 2 + 6, 16 * 2 + 6)
+    # a colour edit with the fit's mesh: the same mesh as an extraction, none made
+    import i3dmm.inference.extract as extract
+
+    run_edits(
+        model_path=checkpoint,
+        latents_path=tmp_path / "fit.pt",
+        specs=["col_id:0:2"],
+        out_meshes=[str(tmp_path / "c_extracted.ply")],
+        out_png=tmp_path / "c.png",
+        cfg=cfg,
+        extract_cfg=ext,
+    )
+    calls = []
+    real = extract.extract_model_mesh
+    monkeypatch.setattr(
+        extract, "extract_model_mesh", lambda *a, **k: calls.append(1) or real(*a, **k)
+    )
+    run_edits(
+        model_path=checkpoint,
+        latents_path=tmp_path / "fit.pt",
+        specs=["col_id:0:2"],
+        out_meshes=[str(tmp_path / "c_recoloured.ply")],
+        out_png=tmp_path / "c2.png",
+        cfg=cfg,
+        extract_cfg=ext,
+        mesh_path=meshes[0],
+    )
+    assert not calls
+    a, b = (io.load_mesh(tmp_path / f"c_{k}.ply") for k in ("extracted", "recoloured"))
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+    assert np.array_equal(a.visual.vertex_colors, b.visual.vertex_colors)
 
 
 def test_texture_transfer_and_components_steps(checkpoint, tmp_path):

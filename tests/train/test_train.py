@@ -1,5 +1,6 @@
 """Training on analytic data: spheres of different radii as subjects (i3dmm.train.loop)."""
 
+import dataclasses
 import logging
 import os
 import subprocess
@@ -15,7 +16,7 @@ import yaml
 from i3dmm import io
 from i3dmm.config import to_mapping
 from i3dmm.model.checkpoint import LatentIndex, load_checkpoint
-from i3dmm.model.losses import LossWeights, fill_covered_ears
+from i3dmm.model.losses import LossWeights, deformation_gradient_loss, fill_covered_ears
 from i3dmm.model.networks import ModelConfig
 from i3dmm.train.config import TrainConfig
 from i3dmm.train.data import TrainData
@@ -31,6 +32,7 @@ from i3dmm.train.loop import (
     run_training,
     train_step,
 )
+from i3dmm.train.module import gradient_first
 
 TINY = ModelConfig(
     n_frequencies=2,
@@ -202,6 +204,38 @@ def test_the_deformation_gradient_term_enters_the_step_and_lowers_itself(spheres
     for _ in range(10):
         last = train_step(module, opt, batch, ids, w, amp_dtype=None)
     assert last["deform_grad"] < 0.8 * first["deform_grad"]
+
+
+def test_gradient_first_puts_every_kth_sample_first():
+    assert gradient_first(10, 4).tolist() == [0, 4, 8, 1, 2, 3, 5, 6, 7, 9]
+    assert gradient_first(5, 1).tolist() == [0, 1, 2, 3, 4]
+
+
+def test_the_deformation_gradient_term_on_every_kth_sample(spheres):
+    """deform_grad_every 4: the term is that of the samples 0, 4, 8, ... alone, every other
+    term is the one of all samples (means do not depend on the order), and its gradient
+    reaches DeformNet."""
+    sheet, paths, _ = spheres
+    index, data, module = _module(sheet, paths)
+    rows = list(range(6))
+    batch = gather_batch(data, rows, rows, 64, (0,), torch.device("cpu"))
+    ids = index.ids(list(index.scans))
+    _, full = module(batch, ids, LossWeights(), 1.0)
+    _, sub = module(batch, ids, LossWeights(deform_grad_every=4), 1.0)
+    for term in ("sdf", "color", "deform", "landmark", "latent"):
+        assert float(sub[term]) == pytest.approx(float(full[term]), rel=1e-5), term
+    z_geo = module.latents.codes(dict(ids))[0][:6]
+    x = batch["points"][:, ::4].clone().requires_grad_(True)
+    expected = deformation_gradient_loss(x, module.model.deform(x, z_geo))
+    assert float(sub["deform_grad"]) == pytest.approx(float(expected.detach()), rel=1e-5)
+    assert float(sub["deform_grad"]) != pytest.approx(float(full["deform_grad"]), rel=1e-3)
+    w = LossWeights(sdf=0, color=0, landmark=0, deform=0, latent=0, deform_grad_every=4)
+    total, _ = module(batch, ids, dataclasses.replace(w, deform_grad=1.0), 1.0)
+    total.backward()
+    grads = [p.grad for p in module.model.deform_net.parameters()]
+    assert any(g is not None and g.abs().sum() > 0 for g in grads)
+    with pytest.raises(ValueError, match="deform_grad_every"):
+        TrainConfig(loss=LossWeights(deform_grad_every=0)).check()
 
 
 def test_learning_rate_halves_every_interval():
