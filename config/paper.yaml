@@ -102,8 +102,9 @@ train:
   processes: 1
   # deform_grad: the official latentXYZGradientRegularizer (0 in its specs.json), mean over
   # samples of |d(sum of delta)/dx|; ours backpropagates it (the official computes it without
-  # a graph, so its gradient is zero there).
-  loss: {sdf: 1.0, color: 0.25, landmark: 1.0, deform: 0.0001, latent: 0.0001, deform_grad: 0.0}
+  # a graph, so its gradient is zero there); deform_grad_every 1: on every sample, as there.
+  loss: {sdf: 1.0, color: 0.25, landmark: 1.0, deform: 0.0001, latent: 0.0001, deform_grad: 0.0,
+         deform_grad_every: 1}
   # SDF clamp t in mm (the official 0.1 units at ~270 mm per unit), converted with the
   # frame's mm_per_unit into loss.clamp; null = loss.clamp in model units.
   clamp_mm: 27.0

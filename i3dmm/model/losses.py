@@ -37,13 +37,12 @@ class LossWeights:
     #: Weight of the deformation-gradient term :func:`deformation_gradient_loss` (official
     #: ``latentXYZGradientRegularizer``, 0 in the official specs.json and config/paper.yaml;
     #: 0 = off). Ours 1e-3: on the demo it made the test fits' face correspondence better in
-    #: mean and both Chamfers smaller (bench/README.md, "fit_variants"), for about a third
-    #: more training time.
+    #: mean and both Chamfers smaller (bench/README.md, "fit_variants").
     deform_grad: float = 1e-3
-    #: The deformation-gradient term on every k-th sample of each scan (1 = all, the official
-    #: code); its double backward through DeformNet costs about as much as the rest of
-    #: DeformNet's work, so k > 1 spares most of it.
-    deform_grad_every: int = 1
+    #: The deformation-gradient term on every k-th sample of each scan (1 = all, as the
+    #: official code). Ours 4: on the demo a training step 4.1 -> 2.6-2.8 s (fp32; without the
+    #: term 2.5-2.7) with the same tables (bench/README.md, "fit_variants").
+    deform_grad_every: int = 4
     #: t, symmetric SDF clamp (paper: 0.1).
     clamp: float = 0.1
 

@@ -220,7 +220,7 @@ def test_the_deformation_gradient_term_on_every_kth_sample(spheres):
     rows = list(range(6))
     batch = gather_batch(data, rows, rows, 64, (0,), torch.device("cpu"))
     ids = index.ids(list(index.scans))
-    _, full = module(batch, ids, LossWeights(), 1.0)
+    _, full = module(batch, ids, LossWeights(deform_grad_every=1), 1.0)
     _, sub = module(batch, ids, LossWeights(deform_grad_every=4), 1.0)
     for term in ("sdf", "color", "deform", "landmark", "latent"):
         assert float(sub[term]) == pytest.approx(float(full[term]), rel=1e-5), term
