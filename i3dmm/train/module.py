@@ -47,7 +47,8 @@ class TrainModule(nn.Module):
         :meth:`i3dmm.model.checkpoint.LatentIndex.ids` -> total, terms.
 
         The K scans' S points and their 16 landmarks (covered ears: the learnable points) go
-        through DeformNet in one batched pass. As in the official code (``reshapeForCentroids``)
+        through DeformNet in one batched pass (two with the deformation-gradient term on every
+        k-th sample, :meth:`_deform`). As in the official code (``reshapeForCentroids``)
         the landmarks also enter the SDF loss with target 0 and the deformation term, not the
         colour loss. ``gather`` (DDP) collects the mapped landmarks of all processes for the
         pairwise loss. ``ids`` and the batch's ``landmarks`` may hold E more scans than its
@@ -60,28 +61,9 @@ class TrainModule(nn.Module):
         s = points.shape[1]
         lms_all = fill_covered_ears(batch["landmarks"], self.ear_points[batch["scan_rows"]])
         lms = lms_all[:k]
-        grad_term = None
-        every = weights.deform_grad_every
-        if weights.deform_grad > 0 and every > 1 and s > 1:
-            # The term on every k-th sample: those first (the per-point losses are means, so
-            # the order does not matter), through their own DeformNet pass, so that the double
-            # backward covers them alone.
-            order = gradient_first(s, every, points.device)
-            points, sdf, rgb = points[:, order], sdf[:, order], rgb[:, order]
-            n = len(range(0, s, every))
-            head = points[:, :n].detach().requires_grad_(True)
-            delta_head = self.model.deform(head, z_geo)
-            grad_term = deformation_gradient_loss(head, delta_head)
-            rest = torch.cat([points[:, n:], lms], dim=1)
-            x = torch.cat([head, rest], dim=1)  # (B, S + 16, 3)
-            delta = torch.cat([delta_head, self.model.deform(rest, z_geo)], dim=1)
-        else:
-            if weights.deform_grad > 0:  # the gradient term differentiates delta by the points
-                points = points.detach().requires_grad_(True)
-            x = torch.cat([points, lms], dim=1)  # (B, S + 16, 3)
-            delta = self.model.deform(x, z_geo)
-            if weights.deform_grad > 0:  # official: on the S samples, not the landmarks
-                grad_term = deformation_gradient_loss(points, delta[:, :s])
+        x, delta, grad_term, order = self._deform(points, lms, z_geo, weights)
+        if order is not None:  # the samples in x's order (per-point losses are means)
+            sdf, rgb = sdf[:, order], rgb[:, order]
         x_ref = x + delta
         sdf_gt = torch.cat([sdf, sdf.new_zeros(lms.shape[:2])], dim=1)
         lm_ref = x_ref[:, s:]
@@ -103,6 +85,33 @@ class TrainModule(nn.Module):
             latent_ramp=latent_ramp,
             deform_grad=grad_term,
         )
+
+    def _deform(self, points, lms, z_geo, weights: LossWeights):
+        """DeformNet on the K scans' samples (K, S, 3) and landmarks (K, 16, 3) with codes
+        ``z_geo`` -> x (K, S + 16, 3), delta (K, S + 16, 3), the deformation-gradient term (None
+        when off) and the order (S,) of the samples in x (None: as given).
+
+        One batched pass, or, with the term on every k-th sample only, those first through
+        their own pass, so that the double backward covers them alone."""
+        s, every = points.shape[1], weights.deform_grad_every
+        if weights.deform_grad > 0 and every > 1 and s > 1:
+            order = gradient_first(s, every, points.device)
+            points = points[:, order]
+            n = len(range(0, s, every))
+            head = points[:, :n].detach().requires_grad_(True)
+            delta_head = self.model.deform(head, z_geo)
+            rest = torch.cat([points[:, n:], lms], dim=1)
+            delta = torch.cat([delta_head, self.model.deform(rest, z_geo)], dim=1)
+            x = torch.cat([head, rest], dim=1)
+            return x, delta, deformation_gradient_loss(head, delta_head), order
+        if weights.deform_grad > 0:  # the gradient term differentiates delta by the points
+            points = points.detach().requires_grad_(True)
+        x = torch.cat([points, lms], dim=1)
+        delta = self.model.deform(x, z_geo)
+        grad_term = None
+        if weights.deform_grad > 0:  # official: on the S samples, not the landmarks
+            grad_term = deformation_gradient_loss(points, delta[:, :s])
+        return x, delta, grad_term, None
 
 
 def gradient_first(samples: int, every: int, device=None) -> torch.Tensor:
