@@ -373,32 +373,21 @@ def test_sampling_and_edit_steps_write_their_files(checkpoint, tmp_path, monkeyp
     # a colour edit with the fit's mesh: the same mesh as an extraction, none made
     import i3dmm.inference.extract as extract
 
-    run_edits(
-        model_path=checkpoint,
-        latents_path=tmp_path / "fit.pt",
-        specs=["col_id:0:2"],
-        out_meshes=[str(tmp_path / "c_extracted.ply")],
-        out_png=tmp_path / "c.png",
-        cfg=cfg,
-        extract_cfg=ext,
-    )
+    def colour_edit(name: str, **kw):
+        out = tmp_path / f"c_{name}.ply"
+        run_edits(model_path=checkpoint, latents_path=tmp_path / "fit.pt", specs=["col_id:0:2"],
+                  out_meshes=[str(out)], out_png=tmp_path / f"c_{name}.png", cfg=cfg,
+                  extract_cfg=ext, **kw)  # fmt: skip
+        return io.load_mesh(out)
+
+    a = colour_edit("extracted")
     calls = []
     real = extract.extract_model_mesh
     monkeypatch.setattr(
-        extract, "extract_model_mesh", lambda *a, **k: calls.append(1) or real(*a, **k)
+        extract, "extract_model_mesh", lambda *args, **kw: calls.append(1) or real(*args, **kw)
     )
-    run_edits(
-        model_path=checkpoint,
-        latents_path=tmp_path / "fit.pt",
-        specs=["col_id:0:2"],
-        out_meshes=[str(tmp_path / "c_recoloured.ply")],
-        out_png=tmp_path / "c2.png",
-        cfg=cfg,
-        extract_cfg=ext,
-        mesh_path=meshes[0],
-    )
+    b = colour_edit("recoloured", mesh_path=meshes[0])
     assert not calls
-    a, b = (io.load_mesh(tmp_path / f"c_{k}.ply") for k in ("extracted", "recoloured"))
     assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
     assert np.array_equal(a.visual.vertex_colors, b.visual.vertex_colors)
 
