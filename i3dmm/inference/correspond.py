@@ -59,8 +59,9 @@ def to_reference(model, z_geo: torch.Tensor, points: np.ndarray, batch: int = 65
 
 def correspondences(ref_a: np.ndarray, ref_b: np.ndarray) -> np.ndarray:
     """For every point of fit A (reference coordinates ``ref_a`` (N, 3)) the index of its
-    corresponding point of fit B (``ref_b`` (M, 3)): (N,) int64."""
-    return nearest(ref_a, ref_b)[1]
+    corresponding point of fit B (``ref_b`` (M, 3)): (N,) int64, the nearest in reference
+    space (:func:`reference_match` without a tie)."""
+    return reference_match(ref_a, ref_b)
 
 
 #: Reference-space neighbours among which :func:`reference_match` breaks a tie.
